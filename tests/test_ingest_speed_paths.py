@@ -1,8 +1,9 @@
 """The fast paths of ingest give the same results as the plain ones.
 
-Frames are preprocessed in worker threads, batched and with a bounded queue; the sources are hashed
-through a memory map in a thread; messages are deserialised from a memoryview. Each is compared here
-with the straightforward computation on recordings long enough to fill the batches and the queue.
+Frames are copied into reused batch buffers and preprocessed in worker threads, a batch at a time
+with a bounded queue; the sources are hashed through a memory map in a thread; messages are
+deserialised from a memoryview. Each is compared here with the straightforward computation, on
+recordings long enough to fill the batches and the queue.
 """
 
 import hashlib
@@ -15,8 +16,14 @@ from fixtures_recordings import T0, Msg, image_fields, pattern_frame, write_reco
 
 from sdmtool.dataset import ingest
 from sdmtool.dataset.ingest import IngestOptions, _Notes, _RawImageCollector, ingest_recording
-from sdmtool.dataset.preprocess import Preprocessing
+from sdmtool.dataset.preprocess import (
+    Preprocessing,
+    preprocess_frame,
+    preprocess_frames,
+    resize_frames,
+)
 from sdmtool.errors import RecordingError
+from sdmtool.sources import convert
 from sdmtool.sources.read import source_sha256
 
 # more frames than one batch times the queue bound, and not a multiple of the batch
@@ -103,3 +110,105 @@ def test_manifest_hash_matches_the_file(tmp_path):
     path = _recording(tmp_path, "mono8", fmt="mcap", n=12)
     ds = ingest([path], kind="navigation", out=tmp_path / "ds")
     assert ds.manifest["sources"][0]["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+# ---- batches: one call over a stack of frames gives the pixels of one call per frame ----
+
+
+@pytest.mark.parametrize(
+    "src, dst",
+    [
+        ((320, 256), (80, 64)),  # 4x4 blocks
+        ((160, 128), (80, 64)),  # 2x2, OpenCV's own fast path
+        ((240, 192), (80, 64)),  # 3x3, the simulator's camera
+        ((96, 64), (32, 32)),  # 3x2
+        ((100, 70), (80, 64)),  # not whole blocks: frame by frame
+        ((40, 32), (80, 64)),  # upscale
+        ((80, 64), (80, 64)),  # already the size
+    ],
+)
+def test_batched_resize_and_equalise_equal_frame_by_frame(src, dst):
+    rng = np.random.default_rng(sum(src + dst))
+    grey = rng.integers(0, 256, (5, src[1], src[0]), dtype=np.uint8)
+    grey[1] //= 64  # few grey levels: many ties in the area means and a sparse histogram
+    grey[2] = 77  # one grey: equalisation keeps it
+    resized = resize_frames(grey, *dst)
+    by_frame = np.stack([cv2.resize(g, dst, interpolation=cv2.INTER_AREA) for g in grey])
+    np.testing.assert_array_equal(resized, by_frame)
+    equalised = preprocess_frames(grey, Preprocessing(*dst, True))
+    np.testing.assert_array_equal(equalised, np.stack([cv2.equalizeHist(f) for f in by_frame]))
+    np.testing.assert_array_equal(preprocess_frame(grey[3], Preprocessing(*dst, True)), equalised[3])
+
+
+@pytest.mark.parametrize("encoding", sorted(convert.PIXEL_FORMATS))
+def test_stacked_grey_equals_frame_by_frame(encoding):
+    fmt = convert.PIXEL_FORMATS[encoding]
+    rng = np.random.default_rng(len(encoding))
+    shape = (4, 6, 7, fmt.channels)
+    if fmt.dtype == "<f4":
+        pixels = rng.uniform(-0.2, 1.2, shape).astype(np.float32)
+        pixels[0, 0, 0, 0] = np.nan
+    else:
+        pixels = rng.integers(0, np.iinfo(fmt.dtype).max, shape, endpoint=True).astype(fmt.dtype)
+    stacked = convert.pixels_grey(pixels, encoding)
+    assert stacked.shape == (4, 6, 7) and stacked.dtype == np.uint8
+    np.testing.assert_array_equal(stacked, np.stack([convert.pixels_grey(p, encoding) for p in pixels]))
+
+
+@pytest.mark.parametrize("encoding, pad", [("rgb8", 0), ("mono16", 0), ("mono16", 2)])
+def test_frames_without_row_padding_take_the_view_path(tmp_path, encoding, pad):
+    msgs = []
+    for i in range(N_FRAMES):
+        t = T0 + i * 50_000_000
+        frame = pattern_frame(i, height=32, width=40)
+        if encoding == "mono16":
+            frame = frame[..., 0].astype(np.uint16) * 257
+        msgs.append(Msg("image", t, image_fields(t, frame, encoding, pad=pad)))
+    path = write_recording(tmp_path, "views", "rosbag2-mcap", {"/camera/image": msgs})
+    image = ingest([path], kind="navigation", size=(20, 16)).sequences[0].fields["image"]
+    assert len(image) == N_FRAMES
+    for i in (0, N_FRAMES // 2, N_FRAMES - 1):
+        rgb = pattern_frame(i, height=32, width=40)
+        grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if encoding == "rgb8" else rgb[..., 0]
+        np.testing.assert_array_equal(image[i], cv2.equalizeHist(cv2.resize(grey, (20, 16), interpolation=cv2.INTER_AREA)))
+
+
+def test_encoding_changing_within_a_topic_starts_a_new_batch(tmp_path):
+    msgs = []
+    encodings = ["rgb8"] * 5 + ["bgr8"] * 20 + ["rgb8"] * (N_FRAMES - 25)
+    for i, encoding in enumerate(encodings):
+        t = T0 + i * 50_000_000
+        frame = _frame(i, "rgb8")
+        msgs.append(Msg("image", t, image_fields(t, frame if encoding == "rgb8" else frame[..., ::-1], encoding)))
+    path = write_recording(tmp_path, "mixed", "rosbag2-mcap", {"/camera/image": msgs})
+    image = ingest([path], kind="navigation", size=(20, 16)).sequences[0].fields["image"]
+    np.testing.assert_array_equal(image, np.stack([_expected(i, "rgb8") for i in range(N_FRAMES)]))
+
+
+def test_frames_kept_at_their_size_do_not_share_the_reused_buffers(tmp_path):
+    # mono8 at the output size and no equalisation: the worker's result would be a view of the
+    # batch buffer, which is refilled with later frames
+    msgs = [Msg("image", T0 + i * 50_000_000, image_fields(T0 + i * 50_000_000, _frame(i, "mono8"), "mono8")) for i in range(N_FRAMES)]
+    path = write_recording(tmp_path, "same_size", "rosbag2-mcap", {"/camera/image": msgs})
+    image = ingest([path], kind="navigation", size=(40, 32), equalise=False).sequences[0].fields["image"]
+    np.testing.assert_array_equal(image, np.stack([_frame(i, "mono8") for i in range(N_FRAMES)]))
+
+
+def test_batch_buffers_hold_at_most_batch_bytes():
+    collector = _RawImageCollector(None, "/camera/image", convert.IMAGE, Preprocessing(), None)
+    small = collector._take_buffer(np.zeros((32, 40, 3), np.uint8))
+    assert small.shape == (_RawImageCollector.BATCH, 32, 40, 3)
+    big = collector._take_buffer(np.zeros((1080, 1920, 3), np.uint8))  # 6 MB, above BATCH_BYTES on its own
+    assert big.shape == (1, 1080, 1920, 3)
+    collector.spare.append(small)
+    assert collector._take_buffer(np.zeros((32, 40, 3), np.uint8)) is small and not collector.spare
+
+
+def test_opencv_threads_are_restored_after_ingest(tmp_path):
+    before = cv2.getNumThreads()
+    (tmp_path / "good").mkdir()
+    ingest([_recording(tmp_path / "good", "rgb8", n=3)], kind="navigation", size=(20, 16))
+    assert cv2.getNumThreads() == before
+    with pytest.raises(RecordingError):
+        ingest([_recording(tmp_path, "rgb8", n=20, bad_at=10)], kind="navigation")
+    assert cv2.getNumThreads() == before

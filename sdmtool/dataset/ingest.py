@@ -18,7 +18,12 @@ import numpy as np
 
 from sdmtool import __version__
 from sdmtool.dataset.model import KINDS, Dataset, Sequence
-from sdmtool.dataset.preprocess import Preprocessing, preprocess_frame
+from sdmtool.dataset.preprocess import (
+    Preprocessing,
+    opencv_single_threaded,
+    preprocess_frame,
+    preprocess_frames,
+)
 from sdmtool.dataset.store import check_output_free, save_dataset
 from sdmtool.errors import RecordingError, UsageError
 from sdmtool.sources import convert
@@ -168,51 +173,81 @@ def _check_size(first: list[tuple[int, int]], shape: tuple[int, ...]) -> None:
         raise ValueError(f"image size changed from {w0}x{h0} to {w}x{h}; expected one size per topic")
 
 
-def _preprocess_pixels(batch: list[tuple[np.ndarray, str]], params: Preprocessing) -> list[np.ndarray]:
-    return [preprocess_frame(convert.pixels_grey(pixels, encoding), params) for pixels, encoding in batch]
+def _preprocess_batch(pixels: np.ndarray, encoding: str, params: Preprocessing) -> np.ndarray:
+    """(n, h, w, c) unpacked frames of one encoding -> (n, height, width) preprocessed, in a few
+    GIL-free calls; the result never shares memory with `pixels`, whose buffer is reused."""
+    out = preprocess_frames(convert.pixels_grey(pixels, encoding), params)
+    return out.copy() if np.may_share_memory(out, pixels) else out
 
 
 class _RawImageCollector(_Collector):
     """sensor_msgs/Image frames, checked and unpacked here in message order (so the first bad message
-    is the one reported, as before), while grey, resize and equalise run in a worker thread: OpenCV
-    drops the GIL, so they overlap the decoding. Same functions on the same pixels, so the same
-    frames. BATCH frames per task and at most IN_FLIGHT tasks queued keep memory bounded."""
+    is the one reported), while grey, resize and equalise run in a worker thread, a batch at a
+    time (see sdmtool/dataset/preprocess.py): OpenCV drops the GIL, so they overlap the decoding.
+    Same functions on the same pixels, so the same frames.
 
-    BATCH = 8
-    IN_FLIGHT = 8
+    Each frame is copied at once into a batch buffer, so the message it came in can be freed
+    straight away: holding messages until the worker got to them made the allocator map fresh
+    memory for the next ones (16,700 page faults and 0.07 s of system time for 400 frames of
+    320x256, measured), while copying a frame that is still in cache costs less. A batch is at
+    most BATCH frames or BATCH_BYTES, at most IN_FLIGHT batches are queued, and the buffers are
+    reused once their batch is collected, so memory stays bounded whatever the frame size."""
+
+    BATCH = 16
+    BATCH_BYTES = 4 << 20
+    IN_FLIGHT = 2
 
     def __init__(self, rec: Recording, topic: str, msgtype: str, params: Preprocessing, workers: Executor):
         super().__init__(rec, topic, msgtype, self._unpack)
         self.params, self.workers = params, workers
         self.first: list[tuple[int, int]] = []
-        self.batch: list[tuple[np.ndarray, str]] = []
-        self.queued: deque[tuple[int, Future]] = deque()  # (first row, task) in row order
+        self.buffer: np.ndarray | None = None  # the batch being filled ...
+        self.encoding = ""  # ... its encoding ...
+        self.filled = 0  # ... and how many frames it holds
+        self.spare: list[np.ndarray] = []
+        self.queued: deque[tuple[int, np.ndarray, Future]] = deque()  # (first row, buffer, task) in row order
 
     def _unpack(self, msg) -> None:
         pixels, encoding = convert.image_array(msg)
         _check_size(self.first, pixels.shape)
-        self.batch.append((pixels, encoding))
-        return None  # a placeholder row, filled in when its task is collected
+        if self.buffer is not None and (encoding != self.encoding or self.buffer.shape[1:] != pixels.shape or self.buffer.dtype != pixels.dtype):
+            self._submit()  # the encoding changed within the topic: the next frames go in a new batch
+        if self.buffer is None:
+            self.buffer, self.encoding = self._take_buffer(pixels), encoding
+        self.buffer[self.filled] = pixels
+        self.filled += 1
+        return None  # a placeholder row, filled in when its batch is collected
+
+    def _take_buffer(self, pixels: np.ndarray) -> np.ndarray:
+        for k, spare in enumerate(self.spare):
+            if spare.shape[1:] == pixels.shape and spare.dtype == pixels.dtype:
+                return self.spare.pop(k)
+        frames = max(1, min(self.BATCH, self.BATCH_BYTES // max(1, pixels.nbytes)))
+        return np.empty((frames, *pixels.shape), pixels.dtype)
 
     def add(self, message) -> None:
         super().add(message)
-        if len(self.batch) == self.BATCH:
+        if self.buffer is not None and self.filled == len(self.buffer):
             self._submit()
 
     def _submit(self) -> None:
-        start = len(self.rows) - len(self.batch)
-        self.queued.append((start, self.workers.submit(_preprocess_pixels, self.batch, self.params)))
-        self.batch = []
+        # rows of this batch end at the last row appended (when called from `add`) or before the
+        # row now being unpacked (from `_unpack`, whose row is appended after it returns)
+        start = len(self.rows) - self.filled
+        task = self.workers.submit(_preprocess_batch, self.buffer[: self.filled], self.encoding, self.params)
+        self.queued.append((start, self.buffer, task))
+        self.buffer, self.filled = None, 0
         while len(self.queued) > self.IN_FLIGHT:
             self._collect_oldest()
 
     def _collect_oldest(self) -> None:
-        start, task = self.queued.popleft()
+        start, buffer, task = self.queued.popleft()
         frames = task.result()
-        self.rows[start : start + len(frames)] = frames
+        self.rows[start : start + len(frames)] = list(frames)
+        self.spare.append(buffer)
 
     def stream(self) -> Stream:
-        if self.batch:
+        if self.filled:
             self._submit()
         while self.queued:
             self._collect_oldest()
@@ -220,7 +255,7 @@ class _RawImageCollector(_Collector):
 
     def cancel(self) -> None:
         """Drop queued work after a failure elsewhere."""
-        for _start, task in self.queued:
+        for _start, _buffer, task in self.queued:
             task.cancel()
         self.queued.clear()
 
@@ -515,8 +550,9 @@ def ingest(
     sequences, entries = [], []
     # The sha256 of the sources costs as much as their decoding, and so does preprocessing the
     # frames; hashlib and OpenCV drop the GIL, so two worker threads do both beside the decoding
-    # (one hashes, the other preprocesses). On failure the queued work is dropped unread.
-    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="sdmtool-ingest") as workers:
+    # (one hashes, the other preprocesses), with OpenCV's own threads off so that they do not
+    # compete with these. On failure the queued work is dropped unread.
+    with opencv_single_threaded(), ThreadPoolExecutor(max_workers=2, thread_name_prefix="sdmtool-ingest") as workers:
         pending = []
         try:
             for seq_id, (path, label) in enumerate(zip(paths, names, strict=True)):

@@ -1,7 +1,16 @@
-"""Navigation frame preprocessing: grey (done by the converter), area resize, histogram equalisation."""
+"""Navigation frame preprocessing: grey (done by the converter), area resize, histogram equalisation.
+
+Frames can go through in batches, as one (n, height, width) array, so that a worker thread makes
+a few GIL-free OpenCV calls per batch instead of three per frame: each return from a GIL-free
+call must win the GIL back from the thread decoding messages, and per frame that cost more than
+the work (benchmarks/bench_ingest.py). A batch gives the pixels of frame-by-frame calls: the
+area resize of whole blocks never mixes frames stacked into one tall image (tested).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 
 import cv2
@@ -33,10 +42,49 @@ def parse_size(text: str) -> tuple[int, int]:
     return int(parts[0]), int(parts[1])
 
 
+def equalise_frames(frames: np.ndarray) -> np.ndarray:
+    """cv2.equalizeHist of each frame of an (n, h, w) uint8 array (each frame its own histogram)."""
+    out = np.empty_like(frames)
+    for k in range(len(frames)):
+        cv2.equalizeHist(frames[k], dst=out[k])
+    return out
+
+
+def resize_frames(grey: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(n, H, W) uint8 -> (n, height, width) by area averaging, as cv2.resize INTER_AREA per frame."""
+    n, h0, w0 = grey.shape
+    if (h0, w0) == (height, width):
+        return grey
+    if h0 % height == 0 and w0 % width == 0:
+        # whole blocks of pixels: resizing the frames stacked into one tall image never averages
+        # across two frames, so one call gives the pixels of n calls
+        tall = np.ascontiguousarray(grey).reshape(n * h0, w0)
+        return cv2.resize(tall, (width, n * height), interpolation=cv2.INTER_AREA).reshape(n, height, width)
+    out = np.empty((n, height, width), np.uint8)
+    for k in range(n):
+        out[k] = cv2.resize(grey[k], (width, height), interpolation=cv2.INTER_AREA)
+    return out
+
+
+def preprocess_frames(grey: np.ndarray, params: Preprocessing) -> np.ndarray:
+    """(n, H, W) grey uint8 frames -> (n, height, width) uint8, resized by area and optionally equalised."""
+    small = resize_frames(grey, params.width, params.height)
+    return equalise_frames(small) if params.equalise else small
+
+
 def preprocess_frame(grey: np.ndarray, params: Preprocessing) -> np.ndarray:
-    """One grey uint8 frame -> (height, width) uint8, resized by area averaging and optionally equalised."""
-    if grey.shape != (params.height, params.width):
-        grey = cv2.resize(grey, (params.width, params.height), interpolation=cv2.INTER_AREA)
-    if params.equalise:
-        grey = cv2.equalizeHist(grey)
-    return grey
+    """One grey uint8 frame -> (height, width) uint8; the same pipeline as a batch of one."""
+    return preprocess_frames(grey[None], params)[0]
+
+
+@contextmanager
+def opencv_single_threaded() -> Iterator[None]:
+    """OpenCV's own worker threads off for a while (restored after). Ingest runs its frames in
+    threads of its own; on a small frame OpenCV's parallel split then costs more CPU than it saves
+    (cvtColor of 320x256 rgb8: 93 us of CPU with 2 threads, 60 us with 1, on the 2-core test machine)."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)

@@ -6,6 +6,7 @@ knows the file and topic) turns it into a RecordingError.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -46,7 +47,12 @@ def _grey_float(a: np.ndarray) -> np.ndarray:
 
 
 def _colour(code: int) -> Callable[[np.ndarray], np.ndarray]:
-    return lambda a: cv2.cvtColor(np.ascontiguousarray(a), code)
+    def grey(a: np.ndarray) -> np.ndarray:
+        # per pixel, so a stack of frames (n, h, w, c) goes through as one tall image in one call
+        tall = cv2.cvtColor(np.ascontiguousarray(a).reshape(-1, a.shape[-2], a.shape[-1]), code)
+        return tall.reshape(a.shape[:-1])
+
+    return grey
 
 
 PIXEL_FORMATS: dict[str, PixelFormat] = {
@@ -84,13 +90,16 @@ def image_array(msg) -> tuple[np.ndarray, str]:
             f"field data has {data.size} bytes with step {step}; expected at least "
             f"height*step = {h}*{max(step, row_bytes)} bytes and step >= {row_bytes} for {w} px of {msg.encoding}"
         )
+    if step == row_bytes and dtype.isnative:  # the common case: a view of the message, no copy
+        return data[: h * step].view(dtype).reshape(h, w, fmt.channels), msg.encoding
     rows = data[: h * step].reshape(h, step)[:, :row_bytes]  # drop the step padding
     pixels = np.ascontiguousarray(rows).view(dtype).reshape(h, w, fmt.channels)
     return pixels.astype(dtype.newbyteorder("="), copy=False), msg.encoding
 
 
 def pixels_grey(pixels: np.ndarray, encoding: str) -> np.ndarray:
-    """Pixels from `image_array` as grey uint8 (height, width); cannot fail, so it may run in a worker thread."""
+    """Pixels from `image_array` as grey uint8 (height, width), or a stack of them (n, height, width, c)
+    as (n, height, width); cannot fail, so it may run in a worker thread."""
     return np.ascontiguousarray(PIXEL_FORMATS[encoding].to_grey(pixels))
 
 
@@ -182,7 +191,7 @@ MOTION_CODES = b"FLRBSU"
 
 def motion_label(vx: float, wz: float) -> int:
     """One character code (ord of F, L, R, B, S) for forward speed vx (m/s) and yaw rate wz (rad/s)."""
-    if not (np.isfinite(vx) and np.isfinite(wz)):
+    if not (math.isfinite(vx) and math.isfinite(wz)):
         return ord("U")
     if abs(wz) >= TURN_RAD_S:
         return ord("L") if wz > 0 else ord("R")

@@ -13,6 +13,7 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import MessageDefinitionFormat
@@ -46,9 +47,9 @@ class TopicSummary:
         return (self.count - 1) * 1e9 / span if self.count > 1 and span > 0 else 0.0
 
 
-@dataclass(frozen=True)
-class Message:
-    """One decoded message with its log time and, where it has a header, its header stamp (ns)."""
+class Message(NamedTuple):
+    """One decoded message with its log time and, where it has a header, its header stamp (ns).
+    A named tuple: one is made per message, and a tuple is several times cheaper than a frozen dataclass."""
 
     topic: str
     msgtype: str
