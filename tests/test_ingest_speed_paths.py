@@ -12,7 +12,14 @@ from concurrent.futures import ThreadPoolExecutor
 import cv2
 import numpy as np
 import pytest
-from fixtures_recordings import T0, Msg, image_fields, pattern_frame, write_recording
+from fixtures_recordings import (
+    T0,
+    Msg,
+    compressed_fields,
+    image_fields,
+    pattern_frame,
+    write_recording,
+)
 
 from sdmtool.dataset import ingest
 from sdmtool.dataset.ingest import IngestOptions, _Notes, _RawImageCollector, ingest_recording
@@ -212,3 +219,45 @@ def test_opencv_threads_are_restored_after_ingest(tmp_path):
     with pytest.raises(RecordingError):
         ingest([_recording(tmp_path, "rgb8", n=20, bad_at=10)], kind="navigation")
     assert cv2.getNumThreads() == before
+
+
+# ---- compressed frames: decoded by the workers, errors reported for the right message ----
+
+
+def _compressed_recording(tmp_path, fmt: str, n: int = N_FRAMES, bad_at: int | None = None, small_at: int | None = None):
+    msgs = []
+    for i in range(n):
+        t = T0 + i * 50_000_000
+        bgr = _frame(i, "bgr8")
+        if i == small_at:
+            bgr = bgr[:16, :20]
+        fields = compressed_fields(t, np.ascontiguousarray(bgr), fmt)
+        if i == bad_at:
+            fields["data"] = b"\xff\xd8\xff\xe0 not really an image"
+        msgs.append(Msg("compressed", t, fields))
+    return write_recording(tmp_path, f"long_{fmt}", "rosbag2-mcap", {"/camera/image/compressed": msgs})
+
+
+@pytest.mark.parametrize("fmt", ["jpeg", "png"])
+def test_threaded_compressed_frames_equal_the_plain_decoding(tmp_path, fmt):
+    path = _compressed_recording(tmp_path, fmt)
+    opts = IngestOptions(kind="navigation", preprocessing=Preprocessing(20, 16, True))
+    plain, _ = ingest_recording(path, "a", 0, opts, _Notes(lambda _t: None))
+    with ThreadPoolExecutor(max_workers=3) as workers:
+        threaded, _ = ingest_recording(path, "a", 0, opts, _Notes(lambda _t: None), workers)
+    np.testing.assert_array_equal(threaded.fields["image"], plain.fields["image"])
+    assert len(plain.fields["image"]) == N_FRAMES
+    if fmt == "png":  # lossless: the plain decoding is the test frame itself
+        np.testing.assert_array_equal(plain.fields["image"][7], _expected(7, "bgr8"))
+
+
+@pytest.mark.parametrize("bad", ["corrupt", "size"])
+def test_bad_compressed_frame_after_many_queued_ones_names_its_message(tmp_path, bad):
+    at = N_FRAMES - 5
+    path = _compressed_recording(tmp_path, "jpeg", bad_at=at if bad == "corrupt" else None, small_at=at if bad == "size" else None)
+    out = tmp_path / "ds"
+    with pytest.raises(RecordingError) as err:
+        ingest([path], kind="navigation", out=out)
+    expected = "is not a decodable jpeg" if bad == "corrupt" else "image size changed from 40x32 to 20x16"
+    assert f"topic /camera/image/compressed, message {at}: " in str(err.value) and expected in str(err.value)
+    assert not out.exists() and list(tmp_path.iterdir()) == [path]

@@ -7,6 +7,7 @@ of sorted or dropped messages) go to `notify` as they happen and into the manife
 
 from __future__ import annotations
 
+import os
 from collections import deque
 from collections.abc import Callable
 from collections.abc import Sequence as Seq
@@ -47,6 +48,9 @@ DEFAULT_TOLERANCE_S = 0.1
 MAX_RATE_HZ = 1000.0  # far above any camera or joint encoder; keeps the resampling grid small
 MAX_TOLERANCE_S = 1e6  # about 11 days; keeps the tolerance a small int64 of nanoseconds
 N_JOINTS = 6
+# Worker threads: one hashes the sources while the others preprocess frames (jpeg decoding can
+# use several); two even on a 2-CPU machine, where the hash alone keeps one busy.
+WORKERS = max(2, min(4, os.cpu_count() or 2))
 
 
 @dataclass
@@ -134,11 +138,15 @@ class _Collector:
         self.rows: list[np.ndarray] = []
         self.has_header = True
 
+    def error(self, index: int, err: ValueError | str) -> RecordingError:
+        """The error for message `index` of this topic."""
+        return RecordingError(f"{self.rec.path}, topic {self.topic}, message {index}: {err}")
+
     def add(self, message) -> None:
         try:
             row = self.convert_one(message.msg)
         except ValueError as err:
-            raise RecordingError(f"{self.rec.path}, topic {self.topic}, message {message.index}: {err}") from None
+            raise self.error(message.index, err) from None
         self.log.append(message.log_time_ns)
         if message.stamp_ns is None:
             self.has_header = False
@@ -180,32 +188,101 @@ def _preprocess_batch(pixels: np.ndarray, encoding: str, params: Preprocessing) 
     return out.copy() if np.may_share_memory(out, pixels) else out
 
 
-class _RawImageCollector(_Collector):
-    """sensor_msgs/Image frames, checked and unpacked here in message order (so the first bad message
-    is the one reported), while grey, resize and equalise run in a worker thread, a batch at a
-    time (see sdmtool/dataset/preprocess.py): OpenCV drops the GIL, so they overlap the decoding.
-    Same functions on the same pixels, so the same frames.
+def _decode_batch(payloads: list[tuple[np.ndarray, str]], params: Preprocessing) -> list[tuple[np.ndarray | None, tuple, str]]:
+    """Compressed frames -> (preprocessed frame, decoded shape, error) each; an undecodable frame
+    comes back as its error message, for the decoding thread to report with the message's index."""
+    out = []
+    for buffer, fmt in payloads:
+        try:
+            grey = convert.decode_grey(buffer, fmt)
+        except ValueError as err:
+            out.append((None, (), str(err)))
+            continue
+        out.append((preprocess_frame(grey, params), grey.shape, ""))
+    return out
 
-    Each frame is copied at once into a batch buffer, so the message it came in can be freed
-    straight away: holding messages until the worker got to them made the allocator map fresh
-    memory for the next ones (16,700 page faults and 0.07 s of system time for 400 frames of
-    320x256, measured), while copying a frame that is still in cache costs less. A batch is at
-    most BATCH frames or BATCH_BYTES, at most IN_FLIGHT batches are queued, and the buffers are
-    reused once their batch is collected, so memory stays bounded whatever the frame size."""
 
-    BATCH = 16
-    BATCH_BYTES = 4 << 20
+class _BatchedCollector(_Collector):
+    """Image frames checked here in message order and turned into rows by worker threads, a batch at
+    a time: OpenCV drops the GIL, so the work overlaps the decoding of the next messages. Batches
+    are queued in row order and collected oldest first; at most IN_FLIGHT wait, which bounds memory.
+    Subclasses fill a batch in `_unpack` and say how it is worked and stored."""
+
     IN_FLIGHT = 2
 
     def __init__(self, rec: Recording, topic: str, msgtype: str, params: Preprocessing, workers: Executor):
         super().__init__(rec, topic, msgtype, self._unpack)
         self.params, self.workers = params, workers
-        self.first: list[tuple[int, int]] = []
-        self.buffer: np.ndarray | None = None  # the batch being filled ...
-        self.encoding = ""  # ... its encoding ...
-        self.filled = 0  # ... and how many frames it holds
+        self.first: list[tuple[int, int]] = []  # the topic's frame size, once known
+        self.filled = 0  # frames in the batch being filled
+        self.queued: deque[tuple[int, object, Future]] = deque()  # (first row, kept, task) in row order
+
+    def _unpack(self, msg) -> None:
+        raise NotImplementedError
+
+    def _batch_full(self) -> bool:
+        raise NotImplementedError
+
+    def _take_batch(self) -> tuple[Callable, tuple, object]:
+        """The batch being filled as (function, arguments, what to keep until it is collected)."""
+        raise NotImplementedError
+
+    def _store(self, start: int, kept: object, result) -> None:
+        raise NotImplementedError
+
+    def add(self, message) -> None:
+        super().add(message)
+        if self._batch_full():
+            self._submit()
+
+    def _submit(self) -> None:
+        # rows of this batch end at the last row appended (when called from `add`) or before the
+        # row now being unpacked (from `_unpack`, whose row is appended after it returns)
+        start = len(self.rows) - self.filled
+        function, args, kept = self._take_batch()
+        self.queued.append((start, kept, self.workers.submit(function, *args)))
+        self.filled = 0
+        while len(self.queued) > self.IN_FLIGHT:
+            self._collect_oldest()
+
+    def _collect_oldest(self) -> None:
+        start, kept, task = self.queued.popleft()
+        self._store(start, kept, task.result())
+
+    def stream(self) -> Stream:
+        if self.filled:
+            self._submit()
+        while self.queued:
+            self._collect_oldest()
+        return super().stream()
+
+    def cancel(self) -> None:
+        """Drop queued work after a failure elsewhere."""
+        for _start, _kept, task in self.queued:
+            task.cancel()
+        self.queued.clear()
+
+
+class _RawImageCollector(_BatchedCollector):
+    """sensor_msgs/Image frames: unpacked and size-checked in message order, so the first bad message
+    is the one reported; grey, resize and equalise in the workers with one OpenCV call per batch
+    where they can (see sdmtool/dataset/preprocess.py).
+
+    Each frame is copied at once into a batch buffer, so the message it came in can be freed
+    straight away: holding messages until the worker got to them made the allocator map fresh
+    memory for the next ones (16,700 page faults and 0.07 s of system time for 400 frames of
+    320x256, measured), while copying a frame that is still in cache costs less. A batch is at
+    most BATCH frames or BATCH_BYTES, and the buffers are reused once their batch is collected,
+    so memory stays bounded whatever the frame size."""
+
+    BATCH = 16
+    BATCH_BYTES = 4 << 20
+
+    def __init__(self, rec: Recording, topic: str, msgtype: str, params: Preprocessing, workers: Executor):
+        super().__init__(rec, topic, msgtype, params, workers)
+        self.buffer: np.ndarray | None = None  # the batch being filled, and its encoding
+        self.encoding = ""
         self.spare: list[np.ndarray] = []
-        self.queued: deque[tuple[int, np.ndarray, Future]] = deque()  # (first row, buffer, task) in row order
 
     def _unpack(self, msg) -> None:
         pixels, encoding = convert.image_array(msg)
@@ -225,39 +302,56 @@ class _RawImageCollector(_Collector):
         frames = max(1, min(self.BATCH, self.BATCH_BYTES // max(1, pixels.nbytes)))
         return np.empty((frames, *pixels.shape), pixels.dtype)
 
-    def add(self, message) -> None:
-        super().add(message)
-        if self.buffer is not None and self.filled == len(self.buffer):
-            self._submit()
+    def _batch_full(self) -> bool:
+        return self.buffer is not None and self.filled == len(self.buffer)
 
-    def _submit(self) -> None:
-        # rows of this batch end at the last row appended (when called from `add`) or before the
-        # row now being unpacked (from `_unpack`, whose row is appended after it returns)
-        start = len(self.rows) - self.filled
-        task = self.workers.submit(_preprocess_batch, self.buffer[: self.filled], self.encoding, self.params)
-        self.queued.append((start, self.buffer, task))
-        self.buffer, self.filled = None, 0
-        while len(self.queued) > self.IN_FLIGHT:
-            self._collect_oldest()
+    def _take_batch(self) -> tuple[Callable, tuple, object]:
+        buffer, self.buffer = self.buffer, None
+        return _preprocess_batch, (buffer[: self.filled], self.encoding, self.params), buffer
 
-    def _collect_oldest(self) -> None:
-        start, buffer, task = self.queued.popleft()
-        frames = task.result()
-        self.rows[start : start + len(frames)] = list(frames)
-        self.spare.append(buffer)
+    def _store(self, start: int, kept: object, result) -> None:
+        self.rows[start : start + len(result)] = list(result)
+        self.spare.append(kept)
 
-    def stream(self) -> Stream:
-        if self.filled:
-            self._submit()
-        while self.queued:
-            self._collect_oldest()
-        return super().stream()
 
-    def cancel(self) -> None:
-        """Drop queued work after a failure elsewhere."""
-        for _start, _buffer, task in self.queued:
-            task.cancel()
-        self.queued.clear()
+class _CompressedImageCollector(_BatchedCollector):
+    """sensor_msgs/CompressedImage frames: the format field is checked in message order; decoding
+    (most of the work, ~0.7 ms a 320x256 jpeg) and preprocessing run in the workers, one call per
+    frame, so they spread over the free cores. A frame that does not decode, or whose size differs
+    from the topic's first, is reported with its message index when its batch is collected, which
+    can be after later messages were read; nothing is written either way."""
+
+    BATCH = 8
+    IN_FLIGHT = 4  # enough to keep every worker decoding
+
+    def __init__(self, rec: Recording, topic: str, msgtype: str, params: Preprocessing, workers: Executor):
+        super().__init__(rec, topic, msgtype, params, workers)
+        self.payloads: list[tuple[np.ndarray, str]] = []
+
+    def _unpack(self, msg) -> None:
+        self.payloads.append(convert.compressed_payload(msg))
+        self.filled += 1
+        return None  # a placeholder row, filled in when its batch is collected
+
+    def _batch_full(self) -> bool:
+        return self.filled == self.BATCH
+
+    def _take_batch(self) -> tuple[Callable, tuple, object]:
+        payloads, self.payloads = self.payloads, []
+        return _decode_batch, (payloads, self.params), None
+
+    def _store(self, start: int, kept: object, result) -> None:
+        for index, (frame, shape, error) in enumerate(result, start):
+            if error:
+                raise self.error(index, error)
+            try:
+                _check_size(self.first, shape)
+            except ValueError as err:
+                raise self.error(index, err) from None
+            self.rows[index] = frame
+
+
+BATCHED_COLLECTORS: dict[str, type[_BatchedCollector]] = {convert.IMAGE: _RawImageCollector, convert.COMPRESSED: _CompressedImageCollector}
 
 
 def _joint_converter(rec: Recording, topic: str, names: list[str] | None, chosen: list[list[str]]):
@@ -399,8 +493,8 @@ def _read_streams(rec: Recording, opts: IngestOptions, notes: _Notes, workers: E
             "pose": lambda m=msgtype: lambda msg: convert.pose6(msg, m),
             "motion": lambda m=msgtype: lambda msg: np.uint8(convert.motion_code(msg, m)),
         }
-        if role == "image" and msgtype == convert.IMAGE and workers is not None:
-            collectors[role] = _RawImageCollector(rec, topic, msgtype, opts.preprocessing, workers)
+        if role == "image" and workers is not None:
+            collectors[role] = BATCHED_COLLECTORS[msgtype](rec, topic, msgtype, opts.preprocessing, workers)
         else:
             collectors[role] = _Collector(rec, topic, msgtype, converters[role]())
     by_topic: dict[str, list[_Collector]] = {}
@@ -417,7 +511,7 @@ def _read_streams(rec: Recording, opts: IngestOptions, notes: _Notes, workers: E
             streams[role] = c.stream()
     except BaseException:
         for c in collectors.values():
-            if isinstance(c, _RawImageCollector):
+            if isinstance(c, _BatchedCollector):
                 c.cancel()
         raise
     info = {
@@ -549,10 +643,10 @@ def ingest(
     names = _labels(paths, labels)
     sequences, entries = [], []
     # The sha256 of the sources costs as much as their decoding, and so does preprocessing the
-    # frames; hashlib and OpenCV drop the GIL, so two worker threads do both beside the decoding
-    # (one hashes, the other preprocesses), with OpenCV's own threads off so that they do not
-    # compete with these. On failure the queued work is dropped unread.
-    with opencv_single_threaded(), ThreadPoolExecutor(max_workers=2, thread_name_prefix="sdmtool-ingest") as workers:
+    # frames; hashlib and OpenCV drop the GIL, so worker threads do both beside the decoding (one
+    # hashes, the others preprocess), with OpenCV's own threads off so that they do not compete
+    # with these. On failure the queued work is dropped unread.
+    with opencv_single_threaded(), ThreadPoolExecutor(max_workers=WORKERS, thread_name_prefix="sdmtool-ingest") as workers:
         pending = []
         try:
             for seq_id, (path, label) in enumerate(zip(paths, names, strict=True)):

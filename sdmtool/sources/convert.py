@@ -108,12 +108,16 @@ def image_grey(msg) -> np.ndarray:
     return pixels_grey(*image_array(msg))
 
 
-def compressed_grey(msg) -> np.ndarray:
-    """A sensor_msgs/CompressedImage (jpeg or png) decoded by OpenCV straight to grey uint8."""
+def compressed_payload(msg) -> tuple[np.ndarray, str]:
+    """The encoded bytes of a sensor_msgs/CompressedImage and its format field, checked to be jpeg or png."""
     fmt = str(msg.format).lower()
     if not any(name in fmt for name in COMPRESSED_FORMATS):
         raise ValueError(f"field format is {msg.format!r}; expected jpeg or png")
-    buffer = np.asarray(msg.data, np.uint8).reshape(-1)
+    return np.asarray(msg.data, np.uint8).reshape(-1), fmt
+
+
+def decode_grey(buffer: np.ndarray, fmt: str) -> np.ndarray:
+    """Encoded jpeg or png bytes decoded by OpenCV to grey uint8 (height, width); ValueError if undecodable."""
     # decode as stored, then convert with the same weights as raw Images (PNG's own grey path differs)
     pixels = cv2.imdecode(buffer, cv2.IMREAD_UNCHANGED) if buffer.size else None
     if pixels is None:
@@ -123,6 +127,11 @@ def compressed_grey(msg) -> np.ndarray:
     if pixels.dtype != np.uint8:
         pixels = (pixels // 257).astype(np.uint8)
     return cv2.cvtColor(pixels, DECODED_TO_GREY[pixels.shape[2]])
+
+
+def compressed_grey(msg) -> np.ndarray:
+    """A sensor_msgs/CompressedImage (jpeg or png) decoded by OpenCV to grey uint8."""
+    return decode_grey(*compressed_payload(msg))
 
 
 DECODED_TO_GREY = {3: cv2.COLOR_BGR2GRAY, 4: cv2.COLOR_BGRA2GRAY}  # OpenCV decodes to BGR(A)
