@@ -171,7 +171,9 @@ def _ordered(streams: Streams) -> list[tuple[str, Msg]]:
     return sorted(items, key=lambda item: item[1].log_time_ns)
 
 
-def _write_ros1(path: Path, streams: Streams, compression: str | None, chunk_threshold: int | None) -> None:
+def _write_ros1(path: Path, streams: Streams, compression: str | None, chunk_threshold: int | None, shuffle: int | None = None) -> None:
+    """A ROS 1 bag; with `shuffle` (a seed) the messages are written in a random order, so that with
+    a small `chunk_threshold` the chunks' time ranges overlap and are out of order (unsorted chunks)."""
     writer = Writer1(path)
     if compression:
         writer.set_compression(Writer1.CompressionFormat[compression.upper()])
@@ -181,7 +183,10 @@ def _write_ros1(path: Path, streams: Streams, compression: str | None, chunk_thr
         conns = {}
         for topic, msgs in streams.items():
             conns[topic] = writer.add_connection(topic, MSGTYPES[msgs[0].kind], typestore=ROS1)
-        for topic, m in _ordered(streams):
+        ordered = _ordered(streams)
+        if shuffle is not None:
+            ordered = [ordered[k] for k in np.random.default_rng(shuffle).permutation(len(ordered))]
+        for topic, m in ordered:
             raw = ROS1.serialize_ros1(BUILDERS[m.kind](ROS1, m.fields), MSGTYPES[m.kind])
             writer.write(conns[topic], m.log_time_ns, raw)
 
@@ -247,16 +252,19 @@ SUFFIX = {
 }
 
 
-def write_recording(folder: Path, name: str, fmt: str, streams: Streams, *, chunk_threshold: int | None = None) -> Path:
-    """Write `streams` as a recording of format `fmt` (one of FORMATS) in `folder`; returns its path."""
+def write_recording(
+    folder: Path, name: str, fmt: str, streams: Streams, *, chunk_threshold: int | None = None, shuffle: int | None = None
+) -> Path:
+    """Write `streams` as a recording of format `fmt` (one of FORMATS) in `folder`; returns its path.
+    `chunk_threshold` and `shuffle` (see _write_ros1) apply to the ROS 1 formats."""
     path = folder / f"{name}{SUFFIX[fmt]}"
     match fmt:
         case "bag":
-            _write_ros1(path, streams, None, chunk_threshold)
+            _write_ros1(path, streams, None, chunk_threshold, shuffle)
         case "bag-bz2":
-            _write_ros1(path, streams, "bz2", chunk_threshold)
+            _write_ros1(path, streams, "bz2", chunk_threshold, shuffle)
         case "bag-lz4":
-            _write_ros1(path, streams, "lz4", chunk_threshold)
+            _write_ros1(path, streams, "lz4", chunk_threshold, shuffle)
         case "rosbag2-sqlite3":
             _write_ros2(path, streams, StoragePlugin.SQLITE3)
         case "rosbag2-mcap":

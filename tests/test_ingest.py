@@ -16,6 +16,7 @@ from fixtures_recordings import (
     tool_poses,
     write_recording,
 )
+from rosbags.rosbag1 import Reader as Ros1Reader
 
 from sdmtool.cli import main
 from sdmtool.dataset import ingest, load_dataset
@@ -186,3 +187,18 @@ def test_cli_ingest_and_info(tmp_path):
     assert "/camera/image" in result.stdout and "sensor_msgs/msg/Image" in result.stdout and "10.00" in result.stdout
     assert "run: 4 frames: image uint8[4, 32, 40]" in result.stdout
     assert f"source {path}" in result.stdout
+
+
+@pytest.mark.parametrize("fmt", ["bag", "bag-bz2", "bag-lz4"])
+def test_ros1_bag_with_unsorted_chunks(tmp_path, fmt):
+    streams = navigation_streams(n=12)
+    plain = ingest([write_recording(tmp_path, "sorted", fmt, streams)], kind="navigation")
+    # one message or so per chunk, written in a random order: chunk time ranges overlap and go back
+    shuffled = write_recording(tmp_path, "unsorted", fmt, streams, chunk_threshold=256, shuffle=3)
+    with Ros1Reader(shuffled) as reader:
+        starts = [c.start_time for c in reader.chunk_infos]
+    assert len(starts) > 12 and bool(np.any(np.diff(starts) < 0))  # really unsorted chunks
+    ds = ingest([shuffled], kind="navigation")
+    for name, values in plain.sequences[0].fields.items():
+        np.testing.assert_array_equal(ds.sequences[0].fields[name], values)
+    assert not ds.manifest["warnings"]  # log-time order is restored by the reader, nothing to sort
