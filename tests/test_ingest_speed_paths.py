@@ -7,6 +7,7 @@ recordings long enough to fill the batches and the queue.
 """
 
 import hashlib
+import importlib
 from concurrent.futures import ThreadPoolExecutor
 
 import cv2
@@ -17,6 +18,7 @@ from fixtures_recordings import (
     Msg,
     compressed_fields,
     image_fields,
+    navigation_streams,
     pattern_frame,
     write_recording,
 )
@@ -25,6 +27,7 @@ from sdmtool.dataset import ingest
 from sdmtool.dataset.ingest import IngestOptions, _Notes, _RawImageCollector, ingest_recording
 from sdmtool.dataset.preprocess import (
     Preprocessing,
+    opencv_single_threaded,
     preprocess_frame,
     preprocess_frames,
     resize_frames,
@@ -32,6 +35,9 @@ from sdmtool.dataset.preprocess import (
 from sdmtool.errors import RecordingError
 from sdmtool.sources import convert
 from sdmtool.sources.read import source_sha256
+
+# the module (the package's `ingest` names the function), for monkeypatch
+ingest_module = importlib.import_module("sdmtool.dataset.ingest")
 
 # more frames than one batch times the queue bound, and not a multiple of the batch
 N_FRAMES = _RawImageCollector.BATCH * (_RawImageCollector.IN_FLIGHT + 2) + 3
@@ -261,3 +267,63 @@ def test_bad_compressed_frame_after_many_queued_ones_names_its_message(tmp_path,
     expected = "is not a decodable jpeg" if bad == "corrupt" else "image size changed from 40x32 to 20x16"
     assert f"topic /camera/image/compressed, message {at}: " in str(err.value) and expected in str(err.value)
     assert not out.exists() and list(tmp_path.iterdir()) == [path]
+
+
+def _first_error(path, workers: int | None) -> str:
+    opts = IngestOptions(kind="navigation", preprocessing=Preprocessing(20, 16, True))
+    with pytest.raises(RecordingError) as err:
+        if workers is None:
+            ingest_recording(path, "a", 0, opts, _Notes(lambda _t: None))
+        else:
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                ingest_recording(path, "a", 0, opts, _Notes(lambda _t: None), pool)
+    return str(err.value)
+
+
+@pytest.mark.parametrize("second", ["format", "pose"])
+def test_the_first_bad_message_is_reported_even_when_its_frame_is_still_queued(tmp_path, second):
+    streams = navigation_streams(n=30, image_kind="jpeg")
+    streams["/camera/image"][3].fields["data"] = b"\xff\xd8\xff\xe0 not really a jpeg"  # decoded by a worker, later
+    if second == "format":
+        streams["/camera/image"][10].fields["format"] = "bmp"  # refused at once on the reading thread
+    else:
+        streams["/ground_truth"][20].fields["orientation"] = (0.0, 0.0, 0.0, 0.0)  # another topic
+    path = write_recording(tmp_path, "two_faults", "rosbag2-mcap", streams)
+    plain = _first_error(path, None)
+    assert "topic /camera/image, message 3: field data (" in plain
+    assert _first_error(path, 3) == plain
+
+
+def test_an_unexpected_worker_failure_is_not_blamed_on_the_message_being_read(tmp_path, monkeypatch):
+    # an encoding change makes the reading thread submit a batch from inside a message's own
+    # conversion; collecting a failed earlier batch there must not word its error as that message's
+    works = ingest_module._preprocess_batch
+    calls = []
+
+    def broken(pixels, encoding, params):  # only the first batch fails
+        calls.append(1)
+        if len(calls) == 1:
+            raise ValueError("worker broke")
+        return works(pixels, encoding, params)
+
+    monkeypatch.setattr(ingest_module, "_preprocess_batch", broken)
+    frames = [Msg("image", T0 + i, image_fields(T0 + i, _frame(i, "rgb8"), "rgb8" if i < 40 else "bgr8")) for i in range(60)]
+    path = write_recording(tmp_path, "broken", "rosbag2-mcap", {"/camera/image": frames})
+    with pytest.raises(ValueError, match="worker broke"):
+        ingest([path], kind="navigation", size=(20, 16))
+
+
+def test_overlapping_ingests_restore_opencv_threads_when_the_last_one_ends():
+    before = cv2.getNumThreads()
+    outer, inner = opencv_single_threaded(), opencv_single_threaded()
+    outer.__enter__()
+    inner.__enter__()
+    outer.__exit__(None, None, None)  # the first to start ends first
+    assert cv2.getNumThreads() == 1  # the other is still running
+    inner.__exit__(None, None, None)
+    assert cv2.getNumThreads() == before
+
+
+def test_preprocessing_accepts_fortran_ordered_frames():
+    grey = np.asfortranarray(np.random.default_rng(0).integers(0, 256, (64, 80), dtype=np.uint8))
+    np.testing.assert_array_equal(preprocess_frame(grey, Preprocessing(80, 64, True)), cv2.equalizeHist(np.ascontiguousarray(grey)))

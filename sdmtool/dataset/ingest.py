@@ -234,6 +234,9 @@ class _BatchedCollector(_Collector):
         super().add(message)
         if self._batch_full():
             self._submit()
+        # collected here, outside `_Collector.add`'s error wording: a batch's error names its own message
+        while len(self.queued) > self.IN_FLIGHT:
+            self._collect_oldest()
 
     def _submit(self) -> None:
         # rows of this batch end at the last row appended (when called from `add`) or before the
@@ -242,18 +245,20 @@ class _BatchedCollector(_Collector):
         function, args, kept = self._take_batch()
         self.queued.append((start, kept, self.workers.submit(function, *args)))
         self.filled = 0
-        while len(self.queued) > self.IN_FLIGHT:
-            self._collect_oldest()
 
     def _collect_oldest(self) -> None:
         start, kept, task = self.queued.popleft()
         self._store(start, kept, task.result())
 
-    def stream(self) -> Stream:
+    def flush(self) -> None:
+        """Finish every frame read so far; raises the error of the first bad one among them, if any."""
         if self.filled:
             self._submit()
         while self.queued:
             self._collect_oldest()
+
+    def stream(self) -> Stream:
+        self.flush()
         return super().stream()
 
     def cancel(self) -> None:
@@ -318,8 +323,9 @@ class _CompressedImageCollector(_BatchedCollector):
     """sensor_msgs/CompressedImage frames: the format field is checked in message order; decoding
     (most of the work, ~0.7 ms a 320x256 jpeg) and preprocessing run in the workers, one call per
     frame, so they spread over the free cores. A frame that does not decode, or whose size differs
-    from the topic's first, is reported with its message index when its batch is collected, which
-    can be after later messages were read; nothing is written either way."""
+    from the topic's first, is reported with its message index when its batch is collected, or
+    before any error found later in the recording (see `_read_streams`), so the first bad message
+    is the one reported, as without the workers."""
 
     BATCH = 8
     IN_FLIGHT = 4  # enough to keep every worker decoding
@@ -501,9 +507,17 @@ def _read_streams(rec: Recording, opts: IngestOptions, notes: _Notes, workers: E
     for c in collectors.values():
         by_topic.setdefault(c.topic, []).append(c)
     try:
-        for message in rec.messages(by_topic):
-            for c in by_topic[message.topic]:
-                c.add(message)
+        try:
+            for message in rec.messages(by_topic):
+                for c in by_topic[message.topic]:
+                    c.add(message)
+        except RecordingError:
+            # frames still queued were read before the failing message: if one of them is bad, it is
+            # the first bad message, which is the one to report (as without the worker threads)
+            for c in collectors.values():
+                if isinstance(c, _BatchedCollector):
+                    c.flush()
+            raise
         streams = {}
         for role, c in collectors.items():
             if not c.rows:

@@ -9,6 +9,7 @@ area resize of whole blocks never mixes frames stacked into one tall image (test
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -44,7 +45,7 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def equalise_frames(frames: np.ndarray) -> np.ndarray:
     """cv2.equalizeHist of each frame of an (n, h, w) uint8 array (each frame its own histogram)."""
-    out = np.empty_like(frames)
+    out = np.empty(frames.shape, np.uint8)  # C order: OpenCV writes into its rows
     for k in range(len(frames)):
         cv2.equalizeHist(frames[k], dst=out[k])
     return out
@@ -77,14 +78,32 @@ def preprocess_frame(grey: np.ndarray, params: Preprocessing) -> np.ndarray:
     return preprocess_frames(grey[None], params)[0]
 
 
-@contextmanager
-def opencv_single_threaded() -> Iterator[None]:
-    """OpenCV's own worker threads off for a while (restored after). Ingest runs its frames in
-    threads of its own; on a small frame OpenCV's parallel split then costs more CPU than it saves
-    (cvtColor of 320x256 rgb8: 93 us of CPU with 2 threads, 60 us with 1, on the 2-core test machine)."""
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        yield
-    finally:
-        cv2.setNumThreads(before)
+class _OpenCVThreads:
+    """OpenCV's own worker threads off while at least one user is inside (restored when the last
+    leaves): the thread count is one setting for the whole process, so ingests that overlap in
+    threads of one process must share it. Ingest runs its frames in threads of its own; on a small
+    frame OpenCV's parallel split then costs more CPU than it saves (cvtColor of 320x256 rgb8: 93 us
+    of CPU with 2 threads, 60 us with 1, on the 2-core test machine)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.users = 0
+        self.before = 0
+
+    @contextmanager
+    def single(self) -> Iterator[None]:
+        with self.lock:
+            if self.users == 0:
+                self.before = cv2.getNumThreads()
+                cv2.setNumThreads(1)
+            self.users += 1
+        try:
+            yield
+        finally:
+            with self.lock:
+                self.users -= 1
+                if self.users == 0:
+                    cv2.setNumThreads(self.before)
+
+
+opencv_single_threaded = _OpenCVThreads().single
