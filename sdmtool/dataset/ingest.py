@@ -292,8 +292,10 @@ class _RawImageCollector(_BatchedCollector):
     def _unpack(self, msg) -> None:
         pixels, encoding = convert.image_array(msg)
         _check_size(self.first, pixels.shape)
-        if self.buffer is not None and (encoding != self.encoding or self.buffer.shape[1:] != pixels.shape or self.buffer.dtype != pixels.dtype):
-            self._submit()  # the encoding changed within the topic: the next frames go in a new batch
+        # frame sizes are one per topic (checked above) and an encoding fixes channels and dtype, so
+        # only a change of encoding within the topic needs a new batch
+        if self.buffer is not None and encoding != self.encoding:
+            self._submit()
         if self.buffer is None:
             self.buffer, self.encoding = self._take_buffer(pixels), encoding
         self.buffer[self.filled] = pixels

@@ -1,9 +1,9 @@
 """Navigation frame preprocessing: grey (done by the converter), area resize, histogram equalisation.
 
 Frames can go through in batches, as one (n, height, width) array, so that a worker thread makes
-a few GIL-free OpenCV calls per batch instead of three per frame: each return from a GIL-free
+one resize call per batch where the size allows, not one per frame: each return from a GIL-free
 call must win the GIL back from the thread decoding messages, and per frame that cost more than
-the work (benchmarks/bench_ingest.py). A batch gives the pixels of frame-by-frame calls: the
+the work (benchmarks/bench_ingest.py). Equalisation stays one call per frame (its own histogram). A batch gives the pixels of frame-by-frame calls: the
 area resize of whole blocks never mixes frames stacked into one tall image (tested).
 """
 
