@@ -76,12 +76,13 @@ class MemorySpec(_Strict):
     )
     placement: Literal["reallocation", "uniform"] = "reallocation"
     copies: int = Field(1, ge=1, le=1000)
-    radius: float | Literal["dynamic"] = "dynamic"
+    radius: float | Literal["dynamic"] = Field("dynamic", description="reading radius: a number, or dynamic = radius_factor x the noise measured after learning on each test run's first calibration_frames frames")
+    learn_radius: float | Literal["read"] = Field(0.0, description="writing: an existing location within this distance holds the datum (0: each datum gets `copies` locations of its own; \"read\": the reading radius, Ratitch and Precup's sharing)")
     radius_factor: float = Field(1.2, gt=0)
     calibration_frames: int = Field(5, ge=1)
     alpha: float = Field(0.5, ge=0.0, le=1.0)
     n_locations: int | None = Field(None, ge=1)
-    spread: float | None = Field(None, ge=0)
+    spread: float | None = Field(None, ge=0, description="distance of reallocated copies from their datum's address, in the memory's metric (default: 1 % of the largest possible address distance)")
     seed: int = 0
 
     @model_validator(mode="after")
@@ -90,6 +91,8 @@ class MemorySpec(_Strict):
             raise ValueError("uniform placement needs 'n_locations'")
         if not isinstance(self.radius, str) and not (math.isfinite(self.radius) and self.radius >= 0):
             raise ValueError("radius must be a finite number >= 0 or \"dynamic\"")
+        if not isinstance(self.learn_radius, str) and not (math.isfinite(self.learn_radius) and self.learn_radius >= 0):
+            raise ValueError("learn_radius must be a finite number >= 0 or \"read\"")
         return self
 
 
@@ -107,8 +110,8 @@ class ProtocolSpec(_Strict):
 
 
 class ReportSpec(_Strict):
-    table4: bool = Field(True, description="place the results beside the paper's Table IV")
-    plots: bool = True
+    table: str = Field("table4", pattern=r"^[A-Za-z0-9_-]+$", description="file stem of the recipe's main table in the report (e.g. robustness)")
+    plots: bool = Field(True, description="draw the figures (a report draws them when any of its recipes asks)")
 
 
 class Case(_Strict):

@@ -16,3 +16,10 @@ def data_dir(tmp_path_factory) -> Path:
     saved(navigation_dataset(), root / "nav")
     saved(manipulation_dataset(), root / "arm")
     return root
+
+
+def write_recipe_file(folder: Path, text: str, name: str = "recipe.toml") -> Path:
+    """A recipe file in `folder` (tests fill in dataset paths themselves)."""
+    path = folder / name
+    path.write_text(text)
+    return path

@@ -45,6 +45,7 @@ def memory_for(codec, storage):
         item_width=codec.width,
         address_selection=codec.address_selection,
         radius=2.0 if numbers else 20,
+        spread=1.0 if numbers else 4,  # copies within the radius of their datum
         copies=2,
         placement="reallocation",
         seed=11,

@@ -230,11 +230,3 @@ def test_bad_items_are_refused():
         numbers.write(np.array([1.0, 300.0]))
     with pytest.raises(MemoryParameterError, match="value_range"):
         SDM(storage="numbers", item_width=2, radius=2, n_locations=4)
-
-
-def test_default_spread_follows_a_radius_set_after_construction():
-    mem = SDM(storage="bits", item_width=64, radius=10, placement="reallocation")
-    assert mem.spread_ == 5
-    mem.radius = 100  # a dynamic radius set after calibration
-    assert mem.spread_ == 50 == SDM(storage="bits", item_width=64, radius=100, placement="reallocation").spread_
-    assert SDM(storage="bits", item_width=64, radius=100, placement="reallocation", spread=3).spread_ == 3

@@ -42,7 +42,7 @@ def test_pattern_read_back_exactly_from_cue_with_ten_percent_noise():
         np.testing.assert_array_equal(recall.data, pattern)
 
 
-@pytest.mark.parametrize("copies, spread", [(1, None), (5, None), (5, 0.02), (3, 40)])
+@pytest.mark.parametrize("copies, spread", [(1, None), (5, None), (5, 2), (3, 40)])
 def test_reallocation_leaves_every_datum_with_enough_locations(copies, spread):
     width, radius = 256, 60
     rng = np.random.default_rng(copies)

@@ -94,6 +94,7 @@ name = "arithmetic"
 [memory]
 copies = 1
 radius = 0
+spread = 0
 alpha = 1.0
 [protocol]
 name = "manipulation-closed-loop"
@@ -109,10 +110,13 @@ def test_closed_loop_from_the_learnt_start_follows_the_trajectory_exactly(tmp_pa
     n = metrics["items_learnt"]
     np.testing.assert_array_equal(arrays["predicted_index/learn"], np.arange(1, n))
     np.testing.assert_allclose(arrays["recalled_joints/learn"], arrays["learnt_joints"][1:])
-    assert metrics["errors"] == 0 and metrics["runs"][0]["finished"]
-    # Every learnt position but the last is an address: those queries sit on a hard location.
-    closest = arrays["query_distances"][:, 0]
-    assert np.all(closest[:-1] == 0) and closest[-1] > 0
+    assert metrics["errors"] == 0 and metrics["runs"][0]["finished"] and metrics["did_not_finish"] == 0
+    # Table IV's queries are closed-loop predictions: each recalled position is the address of the
+    # next item's location (spread 0), so every one sits on a hard location.
+    assert np.all(arrays["query_distances"][:, 0] == 0) and metrics["dist_closest"] == 0
+    # The test run's own readings: every learnt position but the last is an address.
+    readings = arrays["noisy_reading_distances"][:, 0]
+    assert np.all(readings[:-1] == 0) and readings[-1] > 0
 
 
 NAV_SELF = """
@@ -129,6 +133,7 @@ name = "sum-code"
 [memory]
 copies = 1
 radius = 0
+spread = 0
 [protocol]
 name = "navigation-replay"
 queries = 12
@@ -313,7 +318,7 @@ def test_dynamic_radius_with_uniform_locations_is_measured_against_the_hard_loca
     codec = build_codec(case)
     dataset = load_dataset(data_dir / "nav")
     t1 = codec.encode(run_records(dataset.sequences[1], 1, "navigation"))
-    hard = build_memory(case, codec, 0.0)
+    hard = build_memory(case, codec, 0.0, 0.0)
     expected = 1.2 * hard.distances_many(t1[:4]).min(axis=1).mean()
     (run,) = metrics["runs"]
     assert run["radius"] == pytest.approx(expected) and run["noise"] == pytest.approx(expected / 1.2)

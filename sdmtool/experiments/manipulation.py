@@ -4,9 +4,14 @@ Learning stores item n at the address of item n-1's joints ("address = joints at
 item n"). The closed loop presents one initial arm position (the first frame of a test run) and
 feeds each recalled item back as the next cue, so the recalled joints become the next address,
 until the predicted index reaches the end of the trajectory or `max_steps` pass. A step back in
-the predicted index is a prediction error. Extra `starts` (perturbed or arbitrary positions) record
-where the loop joins the trajectory and whether it finishes it. Distance statistics are taken over
-`queries` frames of the test runs, each presented on its own (the noisy readings a real arm gives).
+the predicted index is a prediction error; a loop that stops short of the end (max_steps, or a
+read-out that never moves on) "did not reach the end". Extra `starts` (perturbed or arbitrary
+positions) record where the loop joins the trajectory and whether it finishes it.
+
+Distance statistics, as the paper's Table IV ("the average of 30 predictions"), are taken over
+`queries` closed-loop predictions: the recalled items the loop presents as its next address. A
+second set, over `queries` frames of the test runs each presented on its own (the noisy readings a
+real arm gives), is kept as `noisy_readings`.
 """
 
 from __future__ import annotations
@@ -21,9 +26,10 @@ from sdmtool.experiments.metrics import (
     summarise_distances,
 )
 from sdmtool.experiments.setup import (
+    CaseMemory,
     build_codec,
     pick_runs,
-    prepared_memory,
+    queries_note,
     run_index,
     run_records,
     vector_bits,
@@ -43,18 +49,18 @@ def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.n
     last_index = len(stored) - 1
     max_steps = case.protocol.max_steps or 2 * len(stored)
 
-    first_test = test_items[tests[0]]
-    memory, radius, noise = prepared_memory(case, codec, cues, first_test)
-    memory.write_many(data, cues=cues)
+    # One memory; a dynamic radius is calibrated on the first test run's first frames.
+    memory, radius, noise = CaseMemory(case, codec, data, cues).for_run(test_items[tests[0]])
 
     learnt_joints = _joints(codec, stored)
     arrays: dict[str, np.ndarray] = {"learnt_joints": learnt_joints}
-    loops = []
+    loops, fed_back = [], []
     for t in tests:
         loop = _closed_loop(memory, codec, test_items[t][0], last_index, max_steps, case.protocol.predict)
         label = dataset.sequences[t].label
         arrays[f"predicted_index/{label}"] = loop.pop("predicted")
         arrays[f"recalled_joints/{label}"] = loop.pop("joints")
+        fed_back.append(loop.pop("cues"))
         loops.append({"run": label, **loop})
     convergence = []
     for s in starts:
@@ -65,6 +71,7 @@ def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.n
             loop = _closed_loop(memory, codec, cue, last_index, max_steps, case.protocol.predict)
             arrays[f"start_predicted_index/{label}#{k}"] = loop.pop("predicted")
             loop.pop("joints")
+            loop.pop("cues")
             offset = np.abs(learnt_joints - start_joints[k]).max(axis=1)
             convergence.append(
                 {
@@ -75,15 +82,23 @@ def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.n
                 }
             )
 
-    pool = np.concatenate([test_items[t] for t in tests])
-    picked = query_positions(len(pool), case.protocol.queries)
-    distances = query_distances(memory.distances_many(pool[picked]))
+    queries = case.protocol.queries
+    predictions = np.concatenate(fed_back)
+    distances = query_distances(memory.distances_many(predictions[query_positions(len(predictions), queries)]))
     arrays["query_distances"] = distances
+    readings = np.concatenate([test_items[t] for t in tests])
+    noisy = query_distances(memory.distances_many(readings[query_positions(len(readings), queries)]))
+    arrays["noisy_reading_distances"] = noisy
     metrics = {
         "domain": "manipulation",
         **summarise_distances(distances).to_dict(),
+        "queries_requested": int(queries),
+        "notes": queries_note(queries, len(predictions), "closed-loop predictions")
+        + queries_note(queries, len(readings), "test readings"),
+        "noisy_readings": summarise_distances(noisy).to_dict(),
         "errors": float(np.mean([r["errors"] for r in loops])),
         "errors_per_run": [r["errors"] for r in loops],
+        "did_not_finish": int(sum(not r["finished"] for r in loops)),
         "radius": float(radius),
         "noise": noise,
         "radius_kind": "dynamic" if case.memory.radius == "dynamic" else "fixed",
@@ -104,7 +119,7 @@ def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.n
 def _closed_loop(memory, codec, first_cue: np.ndarray, last_index: int, max_steps: int, predict: str) -> dict:
     """Feed each recalled item back as the next cue; stop at the trajectory's end or after max_steps."""
     cue = first_cue
-    predicted, joints, empty = [], [], 0
+    predicted, joints, fed_back, empty = [], [], [], 0
     source = "closest" if predict == "closest" else "data"
     for _ in range(max_steps):
         recall = memory.read(cue)
@@ -117,6 +132,7 @@ def _closed_loop(memory, codec, first_cue: np.ndarray, last_index: int, max_step
         if index >= last_index:
             break
         cue = item
+        fed_back.append(item)
     predicted_arr = np.asarray(predicted, dtype=np.int64)
     return {
         "steps": len(predicted),
@@ -126,6 +142,8 @@ def _closed_loop(memory, codec, first_cue: np.ndarray, last_index: int, max_step
         "steps_read_from_nearest": empty,  # nothing within the radius held data
         "predicted": predicted_arr,
         "joints": np.asarray(joints),
+        # the predictions presented as addresses
+        "cues": np.asarray(fed_back, dtype=first_cue.dtype).reshape(len(fed_back), first_cue.shape[-1]),
     }
 
 

@@ -1,11 +1,12 @@
 """Navigation replay (paper section V-A): learn one run of a route, replay the others frame by frame.
 
-Each item is `<image_i, seq_id, i, timestamp, motion>`, addressed by the image only. For every test
-run the memory is built from the learning run with that run's access radius (fixed, or dynamic:
-`radius_factor` x the noise level measured on the run's first `calibration_frames` frames), then
-every frame of the run is a cue and the predicted index is read from the recalled item. A step back
-in the predicted index is a prediction error; errors are averaged over the test runs. Distance
-statistics are taken over `queries` frames spread evenly over all test runs.
+Each item is `<image_i, seq_id, i, timestamp, motion>`, addressed by the image only. The memory is
+learnt once from the learning run; each test run reads it with its own access radius (fixed, or
+dynamic: `radius_factor` x the noise level measured after learning, on the run's first
+`calibration_frames` frames, against the hard locations), every frame of the run is a cue and the
+predicted index is read from the recalled item. A step back in the predicted index is a prediction
+error; errors are averaged over the test runs. Distance statistics are taken over `queries` frames
+spread evenly over all test runs.
 """
 
 from __future__ import annotations
@@ -20,9 +21,10 @@ from sdmtool.experiments.metrics import (
     summarise_distances,
 )
 from sdmtool.experiments.setup import (
+    CaseMemory,
     build_codec,
     pick_runs,
-    prepared_memory,
+    queries_note,
     run_index,
     run_records,
     vector_bits,
@@ -42,10 +44,9 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
     picked = query_positions(int(offsets[-1]), case.protocol.queries)
 
     runs, arrays, per_query = [], {}, []
-    memory = None
+    learnt = CaseMemory(case, codec, stored)
     for k, (t, items) in enumerate(zip(tests, test_items, strict=True)):
-        memory, radius, noise = prepared_memory(case, codec, stored, items)
-        memory.write_many(stored)
+        memory, radius, noise = learnt.for_run(items)
         recalls = memory.read_many(items)
         source = "closest" if case.protocol.predict == "closest" else "data"
         recalled = np.stack([getattr(r, source) for r in recalls])
@@ -99,6 +100,8 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
         "vector_bits": vector_bits(codec),
         "address_width": int(len(codec.address_selection)),
         "items_learnt": int(len(stored)),
+        "queries_requested": int(case.protocol.queries),
+        "notes": queries_note(case.protocol.queries, int(offsets[-1]), "test frames"),
         "learn_run": dataset.sequences[learn].label,
         "runs": runs,
         "not_in_memory": not_in_memory,

@@ -89,14 +89,17 @@ def pick_runs(dataset: Dataset, case: Case) -> tuple[int, list[int]]:
     return learn, tests
 
 
-def build_memory(case: Case, codec: Codec, radius: float) -> SDM:
+def build_memory(case: Case, codec: Codec, radius: float, learn_radius: float | None) -> SDM:
+    """An empty memory for the case: reading radius `radius`, learning radius `learn_radius`
+    (None: the reading radius), and the case's copies, placement, spread and seed."""
     m = case.memory
     options = {}
     if case.storage == "numbers":
         options["alpha"] = m.alpha
         options["number_dtype"] = np.dtype(codec.number_dtype).name
-        if m.placement == "uniform" and np.dtype(codec.number_dtype) == np.float64:
-            # Uniform float locations are drawn from the address fields' declared ranges (bytes: 0..255).
+        if np.dtype(codec.number_dtype) == np.float64:
+            # Float locations are drawn from (uniform) or spread within (reallocation) the address
+            # fields' declared ranges; bytes are 0..255 anyway.
             fields = [codec.layout.field(name) for name in codec.layout.address_fields]
             options["value_range"] = (min(f.low for f in fields), max(f.high for f in fields))
     if m.spread is not None:
@@ -106,6 +109,7 @@ def build_memory(case: Case, codec: Codec, radius: float) -> SDM:
         item_width=codec.width,
         address_selection=codec.address_selection,
         radius=float(radius),
+        learn_radius=learn_radius,
         copies=m.copies,
         placement=m.placement,
         n_locations=m.n_locations,
@@ -114,48 +118,60 @@ def build_memory(case: Case, codec: Codec, radius: float) -> SDM:
     )
 
 
-def noise_level(case: Case, codec: Codec, stored_addresses: np.ndarray, calibration: np.ndarray) -> float:
-    """Mean distance from the calibration frames to their closest stored address (same metric as the memory).
+def noise_level(memory: SDM, calibration: np.ndarray) -> float:
+    """Mean distance from the calibration frames to their closest hard location (the memory's
+    own metric, over every location it has)."""
+    return float(memory.distances_many(calibration).min(axis=1).mean())
 
-    A memory holding exactly one location per stored address (radius 0, one copy) measures it,
-    so the distance is the memory's own.
+
+class CaseMemory:
+    """The memory a case reads: learnt once, then read by every test run with that run's own radius.
+
+    Reading radius: fixed, or dynamic: `radius_factor` x the noise, the mean distance from the run's
+    first `calibration_frames` frames to their closest hard location, measured after learning
+    against the hard locations that exist. Learning radius: `memory.learn_radius` (0 by default,
+    each datum gets `copies` locations of its own). Only `learn_radius = "read"` with a dynamic
+    radius ties learning to a test run: the memory is then learnt again for each run, with the
+    radius measured before learning (against the uniform hard locations, or, with reallocation,
+    against the data's own addresses, where the locations will be put).
     """
-    probe = SDM(
-        storage=case.storage,
-        item_width=codec.width,
-        address_selection=codec.address_selection,
-        radius=0.0,
-        copies=1,
-        placement="reallocation",
-        seed=case.memory.seed,
-        **({"number_dtype": np.dtype(codec.number_dtype).name, "alpha": 1.0} if case.storage == "numbers" else {}),
-        **({"spread": 0.0}),
-    )
-    probe.write_many(stored_addresses)
-    return float(probe.distances_many(calibration).min(axis=1).mean())
 
+    def __init__(self, case: Case, codec: Codec, data: np.ndarray, cues: np.ndarray | None = None) -> None:
+        self.case, self.codec, self.data = case, codec, data
+        self.cues = data if cues is None else cues
+        m = case.memory
+        self.per_run = m.learn_radius == "read" and m.radius == "dynamic"
+        self._learnt: SDM | None = None
+        if not self.per_run:
+            fixed = 0.0 if m.radius == "dynamic" else float(m.radius)
+            learn = None if m.learn_radius == "read" else float(m.learn_radius)
+            self._learnt = self._learn(fixed, learn)
 
-def prepared_memory(case: Case, codec: Codec, stored: np.ndarray, test: np.ndarray) -> tuple[SDM, float, float | None]:
-    """An empty memory with the access radius for one test run: (memory, radius, noise level).
+    def _learn(self, radius: float, learn_radius: float | None) -> SDM:
+        memory = build_memory(self.case, self.codec, radius, learn_radius)
+        memory.write_many(self.data, cues=self.cues)
+        return memory
 
-    Dynamic radius: `radius_factor` x the noise, the mean distance from the run's first
-    `calibration_frames` frames to their closest hard location. Uniform hard locations exist before
-    anything is written, so the noise is measured against them. Reallocated locations only come
-    into being as the data are written (and where depends on the radius), so there the noise is
-    measured against the stored data's addresses, where Randomised Reallocation puts them.
-    """
-    m = case.memory
-    if m.radius != "dynamic":
-        return build_memory(case, codec, float(m.radius)), float(m.radius), None
-    calibration = test[: m.calibration_frames]
-    if m.placement == "uniform":
-        memory = build_memory(case, codec, 0.0)
-        noise = float(memory.distances_many(calibration).min(axis=1).mean())
-        memory.radius = m.radius_factor * noise  # read on every call; uniform placement has no spread
-        return memory, memory.radius, noise
-    noise = noise_level(case, codec, stored, calibration)
-    radius = m.radius_factor * noise
-    return build_memory(case, codec, radius), radius, noise
+    def for_run(self, test: np.ndarray) -> tuple[SDM, float, float | None]:
+        """(memory, reading radius, noise level or None) for one test run's items."""
+        m = self.case.memory
+        calibration = test[: m.calibration_frames]
+        if self._learnt is not None:
+            if m.radius != "dynamic":
+                return self._learnt, float(m.radius), None
+            noise = noise_level(self._learnt, calibration)
+            self._learnt.radius = m.radius_factor * noise
+            return self._learnt, self._learnt.radius, noise
+        # learn_radius "read" with a dynamic radius: the radius must exist before learning.
+        probe = build_memory(self.case, self.codec, 0.0, 0.0)
+        if m.placement == "reallocation":
+            # One location at each datum's address: where reallocation will put the locations.
+            exact = self.case.model_copy(update={"memory": m.model_copy(update={"copies": 1, "spread": 0.0})})
+            probe = build_memory(exact, self.codec, 0.0, 0.0)
+            probe.write_many(self.cues)
+        noise = noise_level(probe, calibration)
+        radius = m.radius_factor * noise
+        return self._learn(radius, None), radius, noise
 
 
 def vector_bits(codec: Codec) -> int:
@@ -163,3 +179,11 @@ def vector_bits(codec: Codec) -> int:
     if codec.storage_kind == "bits":
         return int(codec.width)
     return int(codec.layout.nbytes * 8)
+
+
+def queries_note(requested: int, available: int, what: str) -> list[str]:
+    """A line for the report and the terminal when a recipe asks for more queries than exist."""
+    if requested <= available:
+        return []
+    return [f"protocol.queries asks for {requested} queries but there are only {available} {what}: "
+            f"the distance statistics are over {available}"]

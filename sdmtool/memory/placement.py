@@ -32,50 +32,42 @@ def uniform_numbers(rng: np.random.Generator, n: int, width: int, number_dtype: 
     return rng.uniform(low, high, size=(n, width))
 
 
-def bits_neighbours(rng: np.random.Generator, address: np.ndarray, count: int, spread: float,
-                    radius: float) -> np.ndarray:
-    """``count`` copies of a 0/1 ``address``, each with some address bits flipped.
-
-    ``spread`` >= 1 is the exact number of bits flipped; 0 < spread < 1 is a per-bit flip
-    probability. Either way at most ``radius`` bits are flipped, so each new location lies within
-    the radius of the datum that caused it.
-    """
+def bits_neighbours(rng: np.random.Generator, address: np.ndarray, count: int,
+                    spread: int) -> np.ndarray:
+    """``count`` copies of a 0/1 ``address``, each with exactly ``spread`` address bits flipped
+    (a fresh random choice of bits per copy), so each lies at Hamming distance ``spread``."""
     width = address.shape[0]
     out = np.repeat(address[None, :], count, axis=0)
+    n_flip = min(int(spread), width)
     for row in out:
-        if spread >= 1:
-            n_flip = int(spread)
-        else:
-            n_flip = int(rng.binomial(width, spread))
-        n_flip = min(n_flip, int(radius), width)
-        flip = rng.choice(width, size=n_flip, replace=False)
-        row[flip] ^= 1
+        row[rng.choice(width, size=n_flip, replace=False)] ^= 1
     return out
 
 
 def numbers_neighbours(rng: np.random.Generator, address: np.ndarray, count: int, spread: float,
-                       radius: float, number_dtype: np.dtype,
+                       number_dtype: np.dtype,
                        value_range: tuple[float, float] | None) -> np.ndarray:
-    """``count`` copies of a numeric ``address``, each component moved uniformly in
-    [-spread, +spread] (the address's own units), then clipped to ``value_range`` (when given).
+    """``count`` copies of a numeric ``address``, each at sum of absolute differences ``spread``.
 
-    When the offsets would add up to more than ``radius`` (sum of absolute differences) they are
-    scaled down to fit, and uint8 offsets are rounded toward zero, so each new location lies
-    within the radius of the datum that caused it.
+    The distance is shared out over the components at random (uint8: ``spread`` unit steps,
+    each to a uniformly chosen component; float64: a uniform point of the simplex), each with a
+    random sign. A component that would leave ``value_range`` moves the other way instead, so
+    the distance stays exact unless a move is larger than the range allows (then it is clipped).
     """
     width = address.shape[0]
     centre = address.astype(np.float64)
-    offsets = rng.uniform(-spread, spread, size=(count, width))
-    total = np.abs(offsets).sum(axis=1, keepdims=True)
-    # Aim a hair inside the radius so float rounding of the sum cannot land just outside it.
-    budget = radius * (1 - 1e-9)
-    scale = np.where(total > budget, budget / np.maximum(total, 1e-300), 1.0)
-    offsets *= scale
     if number_dtype == np.uint8:
-        offsets = np.trunc(offsets)
-    moved = centre + offsets
+        steps = int(round(spread))
+        sizes = rng.multinomial(steps, np.full(width, 1.0 / width), size=count).astype(np.float64)
+    else:
+        sizes = spread * rng.dirichlet(np.ones(width), size=count) if width > 1 else np.full((count, 1), float(spread))
+    signs = np.where(rng.random((count, width)) < 0.5, -1.0, 1.0)
+    moved = centre + signs * sizes
     if value_range is not None:
-        moved = np.clip(moved, *value_range)
+        low, high = value_range
+        outside = (moved < low) | (moved > high)
+        moved = np.where(outside, centre - signs * sizes, moved)  # reflect into the range
+        moved = np.clip(moved, low, high)
     return moved.astype(number_dtype)
 
 

@@ -1,7 +1,7 @@
 """The Sparse Distributed Memory: hard locations, storage kinds, activation, placement.
 
-See docs/memory.md for the model and every documented choice (counter bounds, tie rule,
-reallocation spread, reading when nothing is activated).
+See docs/memory.md for the model and every documented choice (counter bounds, tie rule, the
+learning radius and the spread of reallocated copies, reading when nothing is activated).
 """
 
 from __future__ import annotations
@@ -21,6 +21,10 @@ NUMBER_DTYPES = {"uint8": np.dtype(np.uint8), "float64": np.dtype(np.float64)}
 # Batches scanned at once in read_many / write_many: enough to reuse each address row many
 # times, small enough that the (batch, N) distance block stays modest.
 SCAN_BATCH = 64
+# Default spread of reallocated copies: this share of the largest possible address distance
+# (bits: of the address bits; numbers: of the summed value ranges). Small against the address,
+# and independent of both radii.
+DEFAULT_SPREAD_SHARE = 0.01
 
 
 class MemoryParameterError(UsageError, ValueError):
@@ -69,7 +73,12 @@ class SDM:
         up/down counters) or "numbers" (arithmetic mode).
     item_width: length of items and cues (bits, or numbers in arithmetic mode).
     address_selection: sorted indices into the item that form the address (None: all of it).
-    radius: access radius; activated locations are those at distance <= radius.
+    radius: access (reading) radius; activated locations are those at distance <= radius.
+    learn_radius: at write time, an existing location within this distance of the datum's
+        address counts as holding it and is written; fewer than ``copies`` such locations: with
+        reallocation the missing ones are allocated, with uniform placement the nearest
+        locations make up the number. 0: each datum gets ``copies`` locations of its own. None:
+        the access radius (Kanerva's and Ratitch and Precup's one radius for both).
     copies: each datum lands in at least this many distinct hard locations.
     placement: "uniform" (n_locations random hard locations) or "reallocation" (Ratitch and
         Precup's Randomised Reallocation; n_locations is then a cap, None for none).
@@ -78,18 +87,20 @@ class SDM:
     alpha: arithmetic-mode learning rate, h <- h + alpha (x - h), in [0, 1].
     number_dtype: "uint8" or "float64" for numbers storage.
     counter_bounds: (low, high) saturation bounds of the counters, within [-128, 127].
-    spread: reallocation neighbourhood: bits: number of flipped address bits (>= 1) or a per-bit
-        flip probability (< 1); numbers: the largest change per address component, in the
-        address's own units. Default: radius / 2 bits, or radius / (2 * address width) per
-        component.
+    spread: the distance, in the memory's own metric, of each reallocated location from the
+        address of the datum that caused it: bits: exactly that many address bits flipped (a
+        whole number); numbers: that sum of absolute differences, spread over the components at
+        random. Never clamped by either radius. Default: 1 % of the largest possible address
+        distance (``DEFAULT_SPREAD_SHARE``).
     value_range: (low, high) of numeric address components: uniform placement draws from it,
-        reallocation clips to it (uint8 default (0, 255); float64 needs it for uniform placement).
+        reallocation keeps new locations inside it and the default spread is taken from it
+        (uint8 default (0, 255); float64 needs it for uniform placement or a default spread).
     k: when set, reads activate the k nearest locations instead of those within the radius.
     """
 
     def __init__(self, *, storage: str, item_width: int,
                  address_selection: np.ndarray | list[int] | None = None, radius: float,
-                 copies: int = 1, placement: str = "uniform", n_locations: int | None = None,
+                 learn_radius: float | None = None, copies: int = 1, placement: str = "uniform", n_locations: int | None = None,
                  seed: int = 0, alpha: float = 1.0, number_dtype: str | type | None = None,
                  counter_bounds: tuple[int, int] = (-127, 127), spread: float | None = None,
                  value_range: tuple[float, float] | None = None, k: int | None = None) -> None:
@@ -97,6 +108,7 @@ class SDM:
         self.item_width = item_width
         self.address_selection = address_selection
         self.radius = radius
+        self.learn_radius = learn_radius
         self.copies = copies
         self.placement = placement
         self.n_locations = n_locations
@@ -132,6 +144,9 @@ class SDM:
         self.address_width_ = int(selection.size)
         if not np.isfinite(self.radius) or self.radius < 0:
             _fail(f"memory radius must be a number >= 0, got {self.radius!r}.")
+        if self.learn_radius is not None and not (np.isfinite(self.learn_radius)
+                                                  and self.learn_radius >= 0):
+            _fail(f"memory learn_radius must be a number >= 0 or None, got {self.learn_radius!r}.")
         if not isinstance(self.copies, int | np.integer) or self.copies < 1:
             _fail(f"memory copies must be an integer >= 1, got {self.copies!r}.")
         if self.placement == "uniform" and (self.n_locations is None or self.n_locations < 1):
@@ -165,18 +180,37 @@ class SDM:
                       f"{self.number_dtype!r} with {self.storage!r}.")
             self.number_dtype_ = None
             self.value_range_ = None
-        if self.spread is not None and self.spread < 0:
-            _fail(f"memory spread must be >= 0, got {self.spread!r}.")
+        if self.spread is not None:
+            if not np.isfinite(self.spread) or self.spread < 0:
+                _fail(f"memory spread must be a number >= 0, got {self.spread!r}.")
+            if self.storage != "numbers" and self.spread != int(self.spread):
+                _fail(f"memory spread counts flipped address bits: expected a whole number, got "
+                      f"{self.spread!r}.")
+            if self.storage != "numbers" and self.spread > self.address_width_:
+                _fail(f"memory spread must be at most the {self.address_width_} address bits, "
+                      f"got {self.spread!r}.")
+        elif (self.placement == "reallocation" and self.storage == "numbers"
+              and self.value_range_ is None):
+            _fail("memory spread (or value_range, to derive it) is needed for reallocation of "
+                  "float64 numbers.")
+
+    @property
+    def learn_radius_(self) -> float:
+        """The learning radius in use: the given one, or the access radius when None."""
+        return self.radius if self.learn_radius is None else self.learn_radius
 
     @property
     def spread_(self) -> float:
-        """The reallocation spread in use: the given one, or derived from the current radius (so a
-        radius set after calibration moves it too)."""
+        """The distance of reallocated copies from their datum's address: the given one, or 1 % of
+        the largest possible address distance (bits: of the address bits, rounded; numbers: of
+        the address components' summed value ranges, whole units for uint8)."""
         if self.spread is not None:
             return self.spread
         if self.storage == "numbers":
-            return self.radius / (2 * self.address_width_)
-        return max(1, int(self.radius // 2))
+            low, high = self.value_range_
+            share = DEFAULT_SPREAD_SHARE * self.address_width_ * (high - low)
+            return float(round(share)) if self.number_dtype_ == np.uint8 else share
+        return float(round(DEFAULT_SPREAD_SHARE * self.address_width_))
 
     def _allocate_state(self) -> None:
         streams = np.random.SeedSequence(self.seed).spawn(3)
@@ -392,7 +426,7 @@ class SDM:
 
     def _write_one(self, item: np.ndarray, address: np.ndarray, cue: np.ndarray,
                    d: np.ndarray) -> np.ndarray:
-        rows = self._within(d, self.radius)
+        rows = self._within(d, self.learn_radius_)
         new = np.empty(0, dtype=np.int64)
         if rows.size < self.copies and self.placement == "reallocation":
             new = self._allocate(cue, self.copies - rows.size)
@@ -413,10 +447,10 @@ class SDM:
         centre = cue[self.address_selection_]
         if self.storage == "numbers":
             new = placement.numbers_neighbours(self._rng, centre, count, self.spread_,
-                                               self.radius, self.number_dtype_, self.value_range_)
+                                               self.number_dtype_, self.value_range_)
         else:
             new = self._pack_words(placement.bits_neighbours(self._rng, centre, count,
-                                                             self.spread_, self.radius))
+                                                             int(self.spread_)))
         start = self.n_locations_
         stop = start + count
         self._addresses = placement.grown(self._addresses, stop)
@@ -506,7 +540,9 @@ class SDM:
 
     def _parameters(self) -> dict:
         return {"storage": self.storage, "item_width": int(self.item_width),
-                "radius": float(self.radius), "copies": int(self.copies),
+                "radius": float(self.radius),
+                "learn_radius": None if self.learn_radius is None else float(self.learn_radius),
+                "copies": int(self.copies),
                 "placement": self.placement,
                 "n_locations": None if self.n_locations is None else int(self.n_locations),
                 "seed": int(self.seed), "alpha": float(self.alpha),
@@ -534,8 +570,10 @@ class SDM:
             raise MemoryFileError(f"memory file {path}: holds no sdmtool SDM.")
         try:
             params = dict(header["parameters"])
-            if params["radius"] == int(params["radius"]) and params["storage"] != "numbers":
-                params["radius"] = int(params["radius"])
+            for key in ("radius", "learn_radius"):
+                value = params[key]
+                if value is not None and value == int(value) and params["storage"] != "numbers":
+                    params[key] = int(value)
             memory = cls.__new__(cls)
             memory.__dict__.update(params, address_selection=arrays["address_selection"])
             memory._validate()
@@ -564,5 +602,5 @@ class SDM:
     def __repr__(self) -> str:
         return (f"SDM(storage={self.storage!r}, item_width={self.item_width}, "
                 f"address_width={self.address_width_}, radius={self.radius}, "
-                f"copies={self.copies}, placement={self.placement!r}, "
+                f"learn_radius={self.learn_radius}, copies={self.copies}, placement={self.placement!r}, "
                 f"n_locations_={self.n_locations_})")

@@ -25,7 +25,7 @@ from sdmtool.atomic import atomic_open
 from sdmtool.errors import MemoryFileError
 
 MAGIC = b"SDMTOOL-MEMORY\n\0"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: learn_radius, and spread as a distance (docs/memory.md)
 _DIGEST = 32
 
 

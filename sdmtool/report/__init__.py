@@ -23,6 +23,7 @@ def build_report(paths: list[str | Path], out_dir: Path, formats: list[str], *, 
     Returns the files written and the names of failed cases that were left out.
     """
     from sdmtool.report.tables import (
+        noisy_readings_table,
         not_in_memory_table,
         results_table,
         write_tables,
@@ -38,12 +39,16 @@ def build_report(paths: list[str | Path], out_dir: Path, formats: list[str], *, 
         raise ResultsError("the results hold no successful navigation, manipulation or theory case to report")
     written: list[Path] = []
     if not ours.empty:
-        written += write_tables(ours, out_dir, formats, {"not_in_memory": not_in_memory_table(results)})
+        extra = {"not_in_memory": not_in_memory_table(results),
+                 "manipulation_noisy_readings": noisy_readings_table(results)}
+        written += write_tables(ours, out_dir, formats, extra)
     written += write_transitions(out_dir, formats)
     if not theory.empty:
         path = out_dir / "theory_activation.csv"
         atomic_write_bytes(path, theory.to_csv(index=False, float_format="%.6g").encode())
         written.append(path)
+    # Figures unless the call or every reported recipe turns them off (`report.plots = false`).
+    plots = plots and any(r.record["case"].get("report", {}).get("plots", True) for r in results if not r.failed)
     if plots:
         from sdmtool.report.plots import write_figures, write_table1_figure
 

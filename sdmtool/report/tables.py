@@ -1,10 +1,8 @@
-"""Table-IV-style tables: our results beside the paper's, and whether its qualitative findings hold.
+"""Table-IV-style tables: our results beside the paper's, the paper's findings (`findings.py`) and
+how close each cell comes (`agreement.py`).
 
-The findings checked are the three the paper draws from Table IV:
-- separation: for each domain and number of copies, which mode puts the closest hard location
-  furthest ahead of the rest (largest increase from closest to mean of all);
-- copies: storing 5 copies instead of 1 lowers the closest-to-second increase, for each domain and mode;
-- errors: for each domain and number of copies, which mode makes the most prediction errors.
+Each recipe's rows go to the table its `report.table` names (`table4` by default; the hard test
+runs' recipe writes `robustness`).
 """
 
 from __future__ import annotations
@@ -12,10 +10,11 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from sdmtool.recipe import PAPER_MODE
+from sdmtool.report.agreement import agreement_cells, agreement_summary
+from sdmtool.report.findings import NO_WINNER, count_holding, findings
 from sdmtool.report.reference import KEY, METRICS, paper_table4
 from sdmtool.results import CaseResult
 
@@ -33,6 +32,7 @@ def results_table(results: list[CaseResult]) -> pd.DataFrame:
         encoding = case["encoding"]["name"]
         rows.append(
             {
+                "table": case.get("report", {}).get("table", "table4"),
                 "recipe": case["recipe"],
                 "domain": m["domain"],
                 "mode": PAPER_MODE.get(encoding, encoding),
@@ -44,6 +44,8 @@ def results_table(results: list[CaseResult]) -> pd.DataFrame:
                 "vector_bits": int(m["vector_bits"]),
                 "hard_locations": m.get("hard_locations"),
                 "reads_from_nearest": m.get("frames_read_from_nearest"),
+                "did_not_finish": m.get("did_not_finish"),
+                "notes": " ".join(m.get("notes", [])),
             }
         )
     table = pd.DataFrame(rows)
@@ -75,10 +77,12 @@ def comparison_table(ours: pd.DataFrame) -> pd.DataFrame:
 
 
 def _row_findings(row: pd.Series, found: pd.DataFrame) -> str:
-    """E.g. '3/3' or '2/3 (not: most prediction errors)' for the findings this row takes part in."""
+    """E.g. '3/4' or '2/3 (not: most prediction errors)' for the findings with a winner in the paper
+    that this row takes part in."""
     mine = found[
         (found["recipe"] == row["recipe"])
         & (found["domain"] == row["domain"])
+        & (found["holds"] != NO_WINNER)
         & ((found["copies"] == row["copies"]) | found["finding"].str.endswith(f"({row['mode']})"))
     ]
     if mine.empty:
@@ -86,54 +90,6 @@ def _row_findings(row: pd.Series, found: pd.DataFrame) -> str:
     failed = [f.split(" (")[0] for f in mine.loc[mine["holds"] == "no", "finding"]]
     text = f"{len(mine) - len(failed)}/{len(mine)}"
     return text + (f" (not: {'; '.join(failed)})" if failed else "")
-
-
-def findings(ours: pd.DataFrame) -> pd.DataFrame:
-    """The paper's three qualitative findings, each as the paper shows it and as our results show it."""
-    paper = paper_table4().reset_index()
-    rows = []
-    # Several recipes may hold the same (domain, mode, copies): a finding compares rows of one recipe,
-    # and only where each (domain, mode, copies) appears once (a radius sweep has no single answer).
-    unique = ours.groupby("recipe").filter(lambda g: not g.duplicated(KEY).any())
-    for (recipe, domain, copies), group in unique.groupby(["recipe", "domain", "copies"]):
-        ref = paper[(paper.domain == domain) & (paper.copies == copies)]
-        modes = set(group["mode"]) & set(ref["mode"])
-        if len(modes) < 2:
-            continue
-        g, p = group[group["mode"].isin(modes)], ref[ref["mode"].isin(modes)]
-        rows.append(_compare(recipe, "best separation (largest closest-to-mean increase)", domain, copies, _argmax(p, "inc_mean_pct"), _argmax(g, "inc_mean_pct")))
-        rows.append(_compare(recipe, "most prediction errors", domain, copies, _argmax(p, "errors"), _argmax(g, "errors")))
-    for (recipe, domain, mode), group in unique.groupby(["recipe", "domain", "mode"]):
-        by_copies = group.set_index("copies")["inc_second_pct"]
-        ref = paper[(paper.domain == domain) & (paper["mode"] == mode)].set_index("copies")["inc_second_pct"]
-        if not {1, 5} <= set(by_copies.index) or not {1, 5} <= set(ref.index):
-            continue
-        rows.append(
-            _compare(
-                recipe,
-                f"5 copies lower the closest-to-second increase ({mode})",
-                domain,
-                "1 vs 5",
-                _lower(ref[5], ref[1]),
-                _lower(by_copies[5], by_copies[1]),
-            )
-        )
-    return pd.DataFrame(rows, columns=["recipe", "finding", "domain", "copies", "paper", "ours", "holds"])
-
-
-def _compare(recipe: str, finding: str, domain: str, copies, paper: str, ours: str) -> dict:
-    return {"recipe": recipe, "finding": finding, "domain": domain, "copies": copies, "paper": paper, "ours": ours, "holds": "yes" if paper == ours else "no"}
-
-
-def _argmax(frame: pd.DataFrame, column: str) -> str:
-    values = frame[column].astype(float)
-    best = values.max()
-    winners = sorted(frame.loc[np.isclose(values, best), "mode"])
-    return "tie: " + ", ".join(winners) if len(winners) > 1 else winners[0]
-
-
-def _lower(five: float, one: float) -> str:
-    return "yes" if five < one else "no"
 
 
 def not_in_memory_table(results: list[CaseResult]) -> pd.DataFrame:
@@ -157,6 +113,21 @@ def not_in_memory_table(results: list[CaseResult]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def noisy_readings_table(results: list[CaseResult]) -> pd.DataFrame:
+    """Manipulation: the distance statistics over the test runs' own readings, each presented on
+    its own (a second table beside Table IV's, which is over closed-loop predictions)."""
+    rows = []
+    for r in results:
+        readings = r.metrics.get("noisy_readings") if not r.failed else None
+        if r.metrics.get("domain") != "manipulation" or not readings:
+            continue
+        case = r.record["case"]
+        rows.append({"recipe": case["recipe"], "mode": PAPER_MODE.get(case["encoding"]["name"], case["encoding"]["name"]),
+                     "copies": case["memory"]["copies"], **{k: round(readings[k], 2) for k in METRICS if k in readings},
+                     "queries": readings["queries"]})
+    return pd.DataFrame(rows).sort_values(["recipe", "copies", "mode"]).reset_index(drop=True) if rows else pd.DataFrame()
+
+
 def transitions_table() -> pd.DataFrame:
     """Undesirable transitions (paper Table I definition) of each integer code, for 3- and 8-bit values.
 
@@ -175,21 +146,27 @@ def transitions_table() -> pd.DataFrame:
 def write_transitions(out_dir: Path, formats: list[str]) -> list[Path]:
     from sdmtool.results import atomic_write_bytes
 
-    frame = transitions_table().astype({"paper": "Int64"})
+    frame = transitions_table()
+    # Cells the paper leaves empty print as "-" (pandas' own text for a missing value varies by version).
+    frame["paper"] = [_num(v) for v in frame["paper"]]
     written = []
     for fmt in formats:
         path = out_dir / f"table1_transitions.{fmt}"
-        atomic_write_bytes(path, _render_plain(frame.astype(str).replace("<NA>", "-"), fmt).encode())
+        atomic_write_bytes(path, _render_plain(frame.astype(str), fmt).encode())
         written.append(path)
     return written
 
 
 def write_tables(ours: pd.DataFrame, out_dir: Path, formats: list[str], extra: dict[str, pd.DataFrame] | None = None) -> list[Path]:
-    """Write Table IV beside the paper's, the findings table and any `extra` tables (stem -> frame)
-    in each format; return the files."""
+    """Write each recipe's main table beside the paper's (`<report.table>.<fmt>`), the findings with
+    the agreement figure, and any `extra` tables (stem -> frame), in each format; return the files."""
     from sdmtool.results import atomic_write_bytes
 
-    tables = [("table4", comparison_table(ours), _render_table4), ("findings", findings(ours), _render_plain)]
+    comparison = comparison_table(ours)
+    found = findings(ours)
+    cells = agreement_cells(comparison)
+    tables = [(stem, rows.drop(columns="table"), _render_table4) for stem, rows in comparison.groupby("table", sort=True)]
+    tables += [("findings", (found, cells), _render_findings)]
     tables += [(stem, frame, _render_plain) for stem, frame in (extra or {}).items() if not frame.empty]
     written = []
     for fmt in formats:
@@ -197,7 +174,47 @@ def write_tables(ours: pd.DataFrame, out_dir: Path, formats: list[str], extra: d
             path = out_dir / f"{stem}.{fmt}"
             atomic_write_bytes(path, render(frame, fmt).encode())
             written.append(path)
+        if not cells.empty:
+            path = out_dir / f"agreement.{fmt}"
+            atomic_write_bytes(path, _render_plain(cells, fmt).encode())
+            written.append(path)
     return written
+
+
+def findings_headline(found: pd.DataFrame) -> str:
+    """E.g. '11 of 13 findings with a winner in the paper hold (1 with no winner is not counted)'."""
+    holding, counted = count_holding(found)
+    ties = int((found["holds"] == NO_WINNER).sum())
+    text = f"{holding} of {counted} findings with a winner in the paper hold"
+    return text + (f" ({ties} with no winner in the paper {'is' if ties == 1 else 'are'} listed, not counted)" if ties else "")
+
+
+def _render_findings(parts: tuple[pd.DataFrame, pd.DataFrame], fmt: str) -> str:
+    """findings.md: the findings per recipe with a headline count, then the agreement section.
+    CSV and LaTeX: the findings table alone (agreement.csv holds the cells)."""
+    found, cells = parts
+    if fmt != "md":
+        return _render_plain(found, fmt)
+    lines = ["# The paper's findings in our results", ""]
+    for recipe, group in found.groupby("recipe", sort=True):
+        lines += [f"## {recipe}: {findings_headline(group)}", "", _markdown(COLUMNS_SHOWN, group[COLUMNS_SHOWN].astype(str).values.tolist())]
+    if not cells.empty:
+        lines += ["# Agreement with the paper's Table IV", "",
+                  "Per numeric cell the factor max(ours / paper, paper / ours): 1 is exact; both zero counts 1, one zero "
+                  "infinity. Median per domain and overall, and the cells within 2x.", ""]
+        summary = agreement_summary(cells)
+        for recipe, group in summary.groupby("recipe", sort=True):
+            lines += [f"## {recipe}", "", _markdown(
+                ["domain", "cells", "median factor", "within 2x"],
+                [[r.domain, str(r.cells), f"{r.median_factor:.2f}", f"{r.within_2x} of {r.cells}"] for r in group.itertuples()]), ""]
+            wide = cells[cells["recipe"] == recipe].pivot_table(index=["domain", "mode", "copies"], columns="metric", values="factor", sort=True)
+            wide = wide[[m for m in METRICS if m in wide.columns]].reset_index()
+            lines += [_markdown(["domain", "mode", "copies"] + [_HEADERS[m] for m in METRICS if m in wide.columns],
+                                [[r["domain"], r["mode"], str(r["copies"])] + [f"{r[m]:.2f}" for m in METRICS if m in wide.columns] for _, r in wide.iterrows()]), ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+COLUMNS_SHOWN = ["finding", "domain", "copies", "paper", "ours", "holds"]
 
 
 def _render_plain(frame: pd.DataFrame, fmt: str) -> str:
@@ -221,18 +238,19 @@ _HEADERS = {
 def _render_table4(frame: pd.DataFrame, fmt: str) -> str:
     if fmt == "csv":
         return frame.to_csv(index=False, float_format="%.6g")
-    header = ["Recipe", "Domain", "Mode", "Copies"] + [_HEADERS[m] + " (ours / paper)" for m in METRICS] + ["Radius (ours / paper)", "Vector bits (ours / paper)", "Hard locations", "Reads from nearest", "Paper's findings hold"]
+    header = ["Recipe", "Domain", "Mode", "Copies"] + [_HEADERS[m] + " (ours / paper)" for m in METRICS] + ["Radius (ours / paper)", "Vector bits (ours / paper)", "Hard locations", "Reads from nearest", "Did not reach the end", "Paper's findings hold"]
     body = []
     for _, row in frame.iterrows():
         cells = [row["recipe"], row["domain"], row["mode"], str(row["copies"])]
         cells += [f"{_num(row[m])} / {_num(row.get('paper_' + m))}" for m in METRICS]
         cells.append(f"{row['access_radius']} / {_num(row.get('paper_access_radius'))}")
         cells.append(f"{row['vector_bits']} / {_num(row.get('paper_vector_bits'))}")
-        cells += [_num(row["hard_locations"]), _num(row["reads_from_nearest"]), row["findings_hold"]]
+        cells += [_num(row["hard_locations"]), _num(row["reads_from_nearest"]), _num(row["did_not_finish"]), row["findings_hold"]]
         body.append(cells)
-    if fmt == "md":
-        return _markdown(header, body)
-    return pd.DataFrame(body, columns=header).to_latex(index=False)
+    if fmt != "md":
+        return pd.DataFrame(body, columns=header).to_latex(index=False)
+    notes = [f"- {row['recipe']} {row['domain']} {row['mode']} {row['copies']}: {row['notes']}" for _, row in frame.iterrows() if row["notes"]]
+    return _markdown(header, body) + ("\nNotes:\n\n" + "\n".join(notes) + "\n" if notes else "")
 
 
 def _num(value) -> str:
