@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from sdmtool.sim import scalar_math as libm
+
 ARENA_X = 3.0  # paper sheet size (m)
 ARENA_Y = 2.2
 WALL_HEIGHT = 0.45
@@ -215,7 +217,7 @@ def clearance(arena: Arena, points: np.ndarray) -> float:
     walls = np.min(np.stack([pts[:, 0], ARENA_X - pts[:, 0], pts[:, 1], ARENA_Y - pts[:, 1]]))
     best = float(walls)
     for box in arena.all_boxes:
-        c, s = np.cos(box.yaw), np.sin(box.yaw)
+        c, s = libm.cos(box.yaw), libm.sin(box.yaw)
         d = pts - np.asarray(box.centre)
         local = np.stack([d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c], axis=1)
         outside = np.maximum(np.abs(local) - np.asarray(box.half), 0.0)

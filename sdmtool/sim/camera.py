@@ -18,6 +18,7 @@ from functools import cached_property
 
 import numpy as np
 
+from sdmtool.sim import scalar_math as libm
 from sdmtool.sim.arena import (
     ARENA_X,
     ARENA_Y,
@@ -51,7 +52,7 @@ class Camera:
 
     @property
     def focal_px(self) -> float:
-        return self.width / 2 / np.tan(np.radians(self.hfov_deg) / 2)
+        return self.width / 2 / libm.tan(np.radians(self.hfov_deg) / 2)
 
     @cached_property
     def _rays_robot(self) -> np.ndarray:
@@ -62,13 +63,13 @@ class Camera:
         uu, vv = np.meshgrid(u, v)
         d = np.stack([np.full(uu.shape, f), -uu, -vv], axis=-1).reshape(-1, 3)
         p = np.radians(self.pitch_deg)  # rotate about the robot's y axis, nose down
-        rot = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+        rot = np.array([[libm.cos(p), 0, libm.sin(p)], [0, 1, 0], [-libm.sin(p), 0, libm.cos(p)]])
         d = d @ rot.T
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
     def rays(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray]:
         """Camera origin (3,) and world ray directions (H*W, 3) for robot pose (x, y, yaw)."""
-        c, s = np.cos(yaw), np.sin(yaw)
+        c, s = libm.cos(yaw), libm.sin(yaw)
         origin = np.array([x + self.forward_offset * c, y + self.forward_offset * s,
                            self.mount_height])
         r = self._rays_robot
@@ -176,7 +177,7 @@ def _box(hits: _Hits, box: Box, o: np.ndarray, d: np.ndarray) -> None:
     idx = _candidates(o, d, box.centre, float(np.hypot(*box.half)))
     if idx.size == 0:
         return
-    c, s = np.cos(box.yaw), np.sin(box.yaw)
+    c, s = libm.cos(box.yaw), libm.sin(box.yaw)
     to_local = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])
     ol = to_local @ (o - np.array([box.centre[0], box.centre[1], 0.0]))
     dl = d[idx] @ to_local.T
@@ -226,7 +227,7 @@ def _cylinder(hits: _Hits, cyl: Cylinder, o: np.ndarray, d: np.ndarray) -> None:
     t = t[ok]
     p = o + dd[ok] * t[:, None]
     n_xy = (p[:, :2] - np.asarray(cyl.centre)) / cyl.radius
-    angle = np.arctan2(n_xy[:, 1], n_xy[:, 0]) + np.pi
+    angle = libm.arctan2(n_xy[:, 1], n_xy[:, 0]) + np.pi
     rgb = cyl.texture.sample(angle * cyl.radius, p[:, 2]) * _shade(n_xy @ _LIGHT[:2])[:, None]
     hits.t[idx[ok]] = t
     hits.rgb[idx[ok]] = rgb
@@ -236,20 +237,20 @@ def _contact_shadow(arena: Arena, xy: np.ndarray) -> np.ndarray:
     """Darkening of the paper close to walls and objects (soft ambient occlusion)."""
     x, y = xy[:, 0], xy[:, 1]
     wall_d = np.minimum.reduce([x, ARENA_X - x, y, ARENA_Y - y])
-    factor = 1 - 0.22 * np.exp(-wall_d / 0.05)
+    factor = 1 - 0.22 * libm.exp(-wall_d / 0.05)
     for box in arena.all_boxes:
         reach = float(np.hypot(*box.half)) + 0.15  # the shadow is negligible beyond this
         near = np.flatnonzero(np.abs(x - box.centre[0]) + np.abs(y - box.centre[1]) < 1.5 * reach)
-        c, s = np.cos(box.yaw), np.sin(box.yaw)
+        c, s = libm.cos(box.yaw), libm.sin(box.yaw)
         dx, dy = x[near] - box.centre[0], y[near] - box.centre[1]
         local = np.stack([dx * c + dy * s, -dx * s + dy * c], axis=1)
         dist = np.linalg.norm(np.maximum(np.abs(local) - np.asarray(box.half), 0.0), axis=1)
-        factor[near] *= 1 - 0.45 * np.exp(-dist / 0.025)
+        factor[near] *= 1 - 0.45 * libm.exp(-dist / 0.025)
     for cyl in arena.cylinders:
         reach = cyl.radius + 0.15
         near = np.flatnonzero(np.abs(x - cyl.centre[0]) + np.abs(y - cyl.centre[1]) < 1.5 * reach)
         dist = np.maximum(np.hypot(x[near] - cyl.centre[0], y[near] - cyl.centre[1]) - cyl.radius, 0.0)
-        factor[near] *= 1 - 0.45 * np.exp(-dist / 0.025)
+        factor[near] *= 1 - 0.45 * libm.exp(-dist / 0.025)
     return factor
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sdmtool.sim import scalar_math as libm
 from sdmtool.sim.pa10 import JOINT_NAMES, check_limits, tool_pose
 from sdmtool.sources.write import OutMessage, joint_state_message, pose_stamped_message
 
@@ -60,14 +61,14 @@ def _catmull_rom(points: np.ndarray, u: np.ndarray) -> np.ndarray:
     f = (x - i)[:, None]
     p0, p1, p2, p3 = padded[i], padded[i + 1], padded[i + 2], padded[i + 3]
     return 0.5 * ((2 * p1) + (-p0 + p2) * f + (2 * p0 - 5 * p1 + 4 * p2 - p3) * f**2
-                  + (-p0 + 3 * p1 - 3 * p2 + p3) * f**3)
+                  + (-p0 + 3 * p1 - 3 * p2 + p3) * libm.power(f, 3))
 
 
 def trajectory_deg(u: np.ndarray) -> np.ndarray:
     """Joint angles (n, 6) in degrees at normalised times u in [0, 1]."""
     u = np.asarray(u, dtype=np.float64)
     # Progress along the path: speed 1 - 0.5 cos(2 pi u) > 0, slower at the ends, never stopping.
-    progress = u - 0.5 * np.sin(2 * np.pi * u) / (2 * np.pi)
+    progress = u - 0.5 * libm.sin(2 * np.pi * u) / (2 * np.pi)
     return _catmull_rom(WAYPOINTS_DEG, progress)
 
 

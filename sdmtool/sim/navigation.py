@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from sdmtool.sim import scalar_math as libm
 from sdmtool.sim.arena import Arena, Box, Texture, make_arena
 from sdmtool.sim.camera import Camera, render
 from sdmtool.sources.write import (
@@ -76,7 +77,7 @@ def make_route(start: tuple[float, float], heading: float, segments: list[tuple]
         if seg[0] == "line":
             n = int(round(seg[1] / step))
             for _ in range(n):
-                xy.append(xy[-1] + step * np.array([np.cos(th[-1]), np.sin(th[-1])]))
+                xy.append(xy[-1] + step * np.array([libm.cos(th[-1]), libm.sin(th[-1])]))
                 th.append(th[-1])
         else:
             _, radius, turn = seg
@@ -84,8 +85,8 @@ def make_route(start: tuple[float, float], heading: float, segments: list[tuple]
             dth = turn / n
             for _ in range(n):
                 mid = th[-1] + dth / 2  # exact chord of the arc
-                chord = 2 * radius * np.sin(abs(dth) / 2)
-                xy.append(xy[-1] + chord * np.array([np.cos(mid), np.sin(mid)]))
+                chord = 2 * radius * libm.sin(abs(dth) / 2)
+                xy.append(xy[-1] + chord * np.array([libm.cos(mid), libm.sin(mid)]))
                 th.append(th[-1] + dth)
     xy_arr = np.array(xy)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy_arr, axis=0), axis=1))])
@@ -166,11 +167,11 @@ def _trajectory(spec: RunSpec, route: Route, phase: np.ndarray):
         s = spec.start_m + speed * t
         x, y, th = route.at(s)
         frac = s / route.length
-        lateral = spec.lateral_m + spec.lateral_drift_m * np.sin(2 * np.pi * 0.8 * frac + phase[0])
+        lateral = spec.lateral_m + spec.lateral_drift_m * libm.sin(2 * np.pi * 0.8 * frac + phase[0])
         heading = np.radians(spec.heading_deg
-                             + spec.heading_drift_deg * np.sin(2 * np.pi * 1.3 * frac + phase[1]))
-        x = x - np.sin(th) * lateral
-        y = y + np.cos(th) * lateral
+                             + spec.heading_drift_deg * libm.sin(2 * np.pi * 1.3 * frac + phase[1]))
+        x = x - libm.sin(th) * lateral
+        y = y + libm.cos(th) * lateral
         return np.stack([x, y, th + heading], axis=-1)
 
     return pose, speed
@@ -218,7 +219,7 @@ def simulate_run(spec: RunSpec, index: int, arena: Arena, seed: int,
 
 
 def _quaternion_z(yaw: float) -> tuple[float, float, float, float]:
-    return (0.0, 0.0, float(np.sin(yaw / 2)), float(np.cos(yaw / 2)))
+    return (0.0, 0.0, float(libm.sin(yaw / 2)), float(libm.cos(yaw / 2)))
 
 
 def run_messages(run: RunData, *, raw: bool, compressed: bool) -> list[OutMessage]:

@@ -34,6 +34,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sdmtool.sim import scalar_math as libm
+
 JOINT_LIMIT_DEG = 255.0
 JOINT_NAMES: tuple[str, ...] = ("j1", "j2", "j3", "j4", "j5", "j6")
 PA10_NAMES: tuple[str, ...] = ("S1", "S2", "E1", "E2", "W1", "W2")
@@ -63,8 +65,8 @@ def _dh_transforms(q: np.ndarray) -> np.ndarray:
     """(n, 6, 4, 4) link transforms for joint angles q (n, 6) in radians."""
     a, alpha, d, offset = DH.T
     theta = q + offset
-    ct, st = np.cos(theta), np.sin(theta)
-    ca, sa = np.cos(alpha), np.sin(alpha)
+    ct, st = libm.cos(theta), libm.sin(theta)
+    ca, sa = libm.cos(alpha), libm.sin(alpha)
     n = q.shape[0]
     t = np.zeros((n, 6, 4, 4))
     t[..., 0, 0], t[..., 0, 1], t[..., 0, 2], t[..., 0, 3] = ct, -st * ca, st * sa, a * ct

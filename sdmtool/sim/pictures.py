@@ -20,6 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 
 from sdmtool.errors import RecordingError  # noqa: E402
+from sdmtool.sim import scalar_math as libm  # noqa: E402
 from sdmtool.sim.pa10 import FIG4_LABELS, joint_positions  # noqa: E402
 
 
@@ -83,7 +84,7 @@ def joint_plot(joints_deg: np.ndarray, path: Path, *, title: str = "") -> Path:
     # Side view in the arm's own vertical plane (turned with the shoulder rotation j1).
     links = joint_positions(joints_deg)
     q1 = np.radians(joints_deg[:, 0])[:, None]
-    reach = links[:, :, 0] * np.cos(q1) + links[:, :, 1] * np.sin(q1)
+    reach = links[:, :, 0] * libm.cos(q1) + links[:, :, 1] * libm.sin(q1)
     for k in np.linspace(0, len(joints_deg) - 1, 8).astype(int):
         side.plot(reach[k], links[k, :, 2], "-o", markersize=2, linewidth=1.2,
                   alpha=0.35 + 0.65 * k / len(joints_deg))
