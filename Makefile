@@ -5,14 +5,18 @@ PY := $(VENV)/bin/python
 SDM := $(VENV)/bin/sdmtool
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint bench reproduce clean
+.PHONY: venv lock test lint bench reproduce clean
+
+# Every installed version comes from constraints.txt (the lock): the byte-for-byte recordings test
+# needs the encoders the shipped files were written with (datasets/recordings.versions.json).
+LOCK := constraints.txt
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -c $(LOCK) -e '.[dev]'
 	touch $(STAMP)
 
 test: venv
@@ -45,6 +49,26 @@ reproduce: venv
 	$(SDM) report results/table4 --out reports --format md,csv,tex
 	for r in navigation manipulation encodings radius theory; do \
 	  $(SDM) report results/$$r --out reports/$$r --format md,csv || exit 1; done
+
+# A deliberate upgrade (datasets/README.md): resolve the newest versions pyproject.toml allows in a
+# throwaway environment, pin them all in the lock, rebuild .venv from it, then regenerate the
+# reference recordings, their checksums and recordings.versions.json with those versions.
+lock:
+	@tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
+	  $(PYTHON) -m venv "$$tmp/venv" && "$$tmp/venv/bin/python" -m pip install -q --upgrade pip && \
+	  "$$tmp/venv/bin/python" -m pip install -q -e '.[dev]' && \
+	  { echo "# The lock: written by 'make lock' (Python $$("$$tmp/venv/bin/python" -c 'import platform; print(platform.python_version())'), $$(uname -m)); do not edit by hand."; \
+	    "$$tmp/venv/bin/python" -m pip freeze --exclude-editable; } > $(LOCK).new && \
+	  mv $(LOCK).new $(LOCK)
+	$(MAKE) venv
+	$(SDM) simulate navigation --out $(NAV) --seed 0 --force >/dev/null
+	$(SDM) simulate manipulation --out $(ARM) --seed 0 --force >/dev/null
+	cd $(REC) && find . -type f \( -name '*.bag' -o -name '*.mcap' -o -name '*.yaml' \) | LC_ALL=C sort \
+	  | xargs sha256sum > ../recordings.sha256
+	$(PY) -c 'import json, pathlib; from importlib.metadata import version; \
+	  p = pathlib.Path("datasets/recordings.versions.json"); \
+	  p.write_text(json.dumps({name: version(name) for name in json.loads(p.read_text())}, indent=2) + "\n")'
+	git status --short $(LOCK) datasets
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .hypothesis results datasets/lizard datasets/pa10

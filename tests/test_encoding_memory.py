@@ -4,9 +4,8 @@ datum = item k + 1" (the paper's protocol) and read the next index back from eac
 import numpy as np
 import pytest
 
+from sdmtool import memory
 from sdmtool.encoding import ENCODINGS, make_codec, manipulation_layout, navigation_layout
-
-memory = pytest.importorskip("sdmtool.memory")
 
 N_ITEMS = 6
 

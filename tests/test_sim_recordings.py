@@ -1,6 +1,11 @@
-"""The reference recordings: real files, the expected topics and values, byte-identical reruns,
-and a simulate -> ingest round trip for every file."""
+"""The reference recordings: real files, the expected topics and values, byte-identical reruns
+on this CPU's SIMD kernels and without its AVX-512 ones, and a simulate -> ingest round trip."""
 
+import json
+import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -23,18 +28,71 @@ from sdmtool.sim.recordings import (
     simulate_navigation,
 )
 
-SHIPPED = Path(__file__).resolve().parents[1] / "datasets" / "recordings"
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "datasets" / "recordings"
+VERSIONS = ROOT / "datasets" / "recordings.versions.json"
+LOCK = ROOT / "constraints.txt"
 NAV_NAMES = [name for name, _, _ in NAVIGATION_FILES.values()]
 ARM_NAMES = [name for name, _ in MANIPULATION_FILES.values()]
+# Set by .ci/run: installed encoders that differ from the recorded ones fail the test, not skip it.
+STRICT_ENV = "SDMTOOL_STRICT_RECORDINGS"
+# The environment variables that pick SIMD kernels in numpy, OpenBLAS and OpenCV.
+SIMD_KNOBS = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", "OPENCV_CPU_DISABLE")
+REGENERATE = (
+    "import sys; from pathlib import Path; "
+    "from sdmtool.sim.recordings import simulate_manipulation, simulate_navigation; "
+    "out = Path(sys.argv[1]); simulate_navigation(out / 'navigation', 0); "
+    "simulate_manipulation(out / 'manipulation', 0)"
+)
+
+
+def numpy_avx512_targets() -> list[str]:
+    """numpy's dispatched AVX-512 targets that this CPU runs (numpy 2.4: X86_V4, AVX512_ICL, AVX512_SPR).
+
+    Only these are named in NPY_DISABLE_CPU_FEATURES: numpy refuses to disable its baseline, and
+    an AVX2-only CPU (e.g. AMD Zen 1) has none to switch off.
+    """
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+    return [f for f in __cpu_dispatch__ if f.startswith(("AVX512", "X86_V4")) and __cpu_features__.get(f)]
+
+
+def without_avx512_env() -> dict[str, str]:
+    """Variables that make this machine compute the way an AVX2-only CPU does; none without AVX-512."""
+    targets = numpy_avx512_targets()
+    if not targets:
+        return {}
+    return {"NPY_DISABLE_CPU_FEATURES": " ".join(targets),
+            "OPENBLAS_CORETYPE": "Haswell",  # OpenBLAS's AVX2 kernels, the ones Zen runs too
+            "OPENCV_CPU_DISABLE": "AVX512F,AVX512-SKX,AVX512-CLX,AVX512-ICL"}
 
 
 @pytest.fixture(scope="module")
-def generated(tmp_path_factory):
-    """Both domains generated once with the shipped seed (0) into a temporary folder."""
+def regenerated(tmp_path_factory) -> dict[str, Path]:
+    """Both domains written with the shipped seed (0) by two subprocesses running side by side:
+    "default" with this CPU's own kernels, "no_avx512" with the AVX-512 ones switched off (the
+    variables must be set before numpy is imported, hence the subprocesses). On a CPU without
+    AVX-512 there is nothing to switch off and one run stands for both."""
     root = tmp_path_factory.mktemp("recordings")
-    simulate_navigation(root / "navigation", 0)
-    simulate_manipulation(root / "manipulation", 0)
-    return root
+    base = {k: v for k, v in os.environ.items() if k not in SIMD_KNOBS}
+    switch_off = without_avx512_env()
+    envs = {"default": base, "no_avx512": base | switch_off} if switch_off else {"default": base}
+    procs = {}
+    for name, env in envs.items():
+        log = (root / f"{name}.log").open("w")
+        procs[name] = (subprocess.Popen([sys.executable, "-c", REGENERATE, str(root / name)], env=env,
+                                        stdout=log, stderr=subprocess.STDOUT), log)
+    for name, (proc, log) in procs.items():
+        proc.wait(timeout=600)
+        log.close()
+        assert proc.returncode == 0, f"regenerating ({name}) failed:\n{(root / f'{name}.log').read_text()[-3000:]}"
+    return {name: root / (name if name in envs else "default") for name in ("default", "no_avx512")}
+
+
+@pytest.fixture(scope="module")
+def generated(regenerated) -> Path:
+    """Both domains as this CPU writes them by default."""
+    return regenerated["default"]
 
 
 def read_all(path: Path) -> dict[str, list]:
@@ -54,14 +112,16 @@ def _files(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
+def _canonical(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
 def _encoder_versions_differ() -> dict[str, tuple[str, str]]:
     """Packages whose installed version differs from the one the shipped files were written with."""
-    import json
     from importlib.metadata import PackageNotFoundError, version
 
-    recorded = json.loads((SHIPPED.parent / "recordings.versions.json").read_text())
     differ = {}
-    for name, wanted in recorded.items():
+    for name, wanted in json.loads(VERSIONS.read_text()).items():
         try:
             have = version(name)
         except PackageNotFoundError:
@@ -71,25 +131,80 @@ def _encoder_versions_differ() -> dict[str, tuple[str, str]]:
     return differ
 
 
-def test_shipped_recordings_regenerate_byte_identically(generated):
+def _require_recorded_versions(differ: dict[str, tuple[str, str]]) -> None:
+    """Skip when the encoders differ from the recorded ones (other, equally valid bytes), or fail
+    under STRICT_ENV=1, so that CI cannot pass without comparing."""
+    if not differ:
+        return
+    message = (f"installed encoders differ from datasets/recordings.versions.json (wanted, have): "
+               f"{differ}; `make venv` installs the recorded ones from constraints.txt")
+    if os.environ.get(STRICT_ENV) == "1":
+        pytest.fail(f"{message} ({STRICT_ENV}=1: a mismatch fails)")
+    pytest.skip(message)
+
+
+def test_recordings_do_not_depend_on_the_cpus_simd_kernels(regenerated):
+    if not without_avx512_env():
+        pytest.skip("no AVX-512 kernels on this CPU to switch off: the comparison with the shipped "
+                    "files (test_shipped_recordings_regenerate_byte_identically) stands for this one")
+    default, no_avx512 = _files(regenerated["default"]), _files(regenerated["no_avx512"])
+    assert default and sorted(default) == sorted(no_avx512)
+    differing = [name for name in default if default[name] != no_avx512[name]]
+    assert not differing, (
+        f"files differ between this CPU's default SIMD kernels and {without_avx512_env()}: {differing}; "
+        "a numpy transcendental (np.sin, np.exp, x ** 3, ...) reaches them: use sdmtool.sim.scalar_math")
+
+
+def test_shipped_recordings_regenerate_byte_identically(regenerated):
     # Other encoder versions (OpenCV's JPEG, zstd, lz4, rosbags) may write other, equally valid
-    # bytes: then only same-seed determinism (tested below) can be asked for.
-    if differ := _encoder_versions_differ():
-        pytest.skip(f"installed encoders differ from datasets/recordings.versions.json: {differ}")
+    # bytes: then only same-seed determinism (tested below) can be asked for. On a CPU without
+    # AVX-512 both runs coincide, so this comparison is what proves them there.
+    _require_recorded_versions(_encoder_versions_differ())
     shipped = _files(SHIPPED)
     assert shipped, f"no recordings under {SHIPPED}; run sdmtool simulate (see datasets/README.md)"
-    fresh = _files(generated)
-    assert sorted(fresh) == sorted(shipped)
-    # Recordings must match byte for byte. Pictures are compared by their pixels, except the
-    # matplotlib plot, whose text rendering belongs to the installed matplotlib and fonts.
-    recordings = [name for name in fresh if not name.endswith(".png")]
-    differing = [name for name in recordings if fresh[name] != shipped[name]]
-    assert not differing, (
-        f"regenerated files differ from the shipped ones: {differing}, with the encoder versions they "
-        "were written with: the simulator's output changed; regenerate the shipped files (datasets/README.md)")
-    for name in ("navigation/contact_learn.png", "navigation/contact_test5.png"):
-        decode = lambda data: cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)  # noqa: E731
-        assert np.array_equal(decode(fresh[name]), decode(shipped[name])), name
+    for run, root in regenerated.items():
+        fresh = _files(root)
+        assert sorted(fresh) == sorted(shipped), run
+        # Recordings must match byte for byte. Pictures are compared by their pixels, except the
+        # matplotlib plot, whose text rendering belongs to the installed matplotlib and fonts.
+        recordings = [name for name in fresh if not name.endswith(".png")]
+        differing = [name for name in recordings if fresh[name] != shipped[name]]
+        assert not differing, (
+            f"regenerated files ({run}) differ from the shipped ones: {differing}, with the encoder "
+            "versions they were written with: the simulator's output changed; regenerate the shipped "
+            "files (datasets/README.md)")
+        for name in ("navigation/contact_learn.png", "navigation/contact_test5.png"):
+            decode = lambda data: cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)  # noqa: E731
+            assert np.array_equal(decode(fresh[name]), decode(shipped[name])), (run, name)
+
+
+def test_a_version_mismatch_skips_or_fails_under_ci(monkeypatch):
+    differ = {"numpy": ("2.4.6", "2.5.0")}
+    outcomes = {}
+    for strict in (None, "1"):
+        if strict:
+            monkeypatch.setenv(STRICT_ENV, strict)
+        else:
+            monkeypatch.delenv(STRICT_ENV, raising=False)
+        with pytest.raises(BaseException, match="numpy") as caught:  # skip and fail are BaseExceptions
+            _require_recorded_versions(differ)
+        outcomes[strict] = caught.type
+    assert outcomes == {None: pytest.skip.Exception, "1": pytest.fail.Exception}
+    _require_recorded_versions({})  # matching versions: nothing to say
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert f"export {STRICT_ENV}=1" in ci  # CI compares or fails, it never skips
+
+
+def test_the_lock_pins_the_recorded_versions():
+    # One source of truth: `make lock` writes both, `make venv` installs from the lock.
+    pins = {}
+    for line in LOCK.read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, sep, pinned = line.partition("==")
+            assert sep, f"{LOCK.name}: expected name==version, got {line!r}"
+            pins[_canonical(name)] = pinned.strip()
+    recorded = json.loads(VERSIONS.read_text())
+    assert {name: pins.get(_canonical(name)) for name in recorded} == recorded
 
 
 def test_shipped_recordings_stay_under_20_mb():
