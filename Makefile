@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 SDM := $(VENV)/bin/sdmtool
 STAMP := $(VENV)/.installed
 
-.PHONY: venv lock test lint bench reproduce clean
+.PHONY: venv lock test lint bench reproduce calibrate clean
 
 # Every installed version comes from constraints.txt (the lock): the byte-for-byte recordings test
 # needs the encoders the shipped files were written with (datasets/recordings.versions.json).
@@ -33,20 +33,20 @@ bench: venv
 REC := datasets/recordings
 NAV := $(REC)/navigation
 ARM := $(REC)/manipulation
-RECIPES := table4 navigation manipulation encodings radius theory
+RECIPES := table4 robustness navigation manipulation encodings radius theory
 
 reproduce: venv
 	@cd $(REC) && sha256sum --check --quiet ../recordings.sha256 2>/dev/null || { \
 	  echo "reference recordings missing or changed: regenerating"; cd $(CURDIR) && \
 	  $(SDM) simulate navigation --out $(NAV) --seed 0 --force >/dev/null && \
 	  $(SDM) simulate manipulation --out $(ARM) --seed 0 --force >/dev/null; }
-	$(SDM) ingest $(NAV)/lizard_learn $(NAV)/lizard_test?.bag $(NAV)/lizard_other.mcap --kind navigation \
+	$(SDM) ingest $(NAV)/lizard_learn $(NAV)/lizard_repeat?.bag $(NAV)/lizard_robust?.bag $(NAV)/lizard_other.mcap --kind navigation \
 	  --image-topic /camera/image_raw/compressed --out datasets/lizard --force
 	$(SDM) ingest $(ARM)/pa10_learn $(ARM)/pa10_noisy.bag $(ARM)/pa10_starts_near.mcap $(ARM)/pa10_starts_far.bag \
 	  --kind manipulation --out datasets/pa10 --force
-	rm -rf results reports/*/
+	rm -rf results; find reports -mindepth 1 -maxdepth 1 ! -name README.md -exec rm -rf {} +
 	for r in $(RECIPES); do $(SDM) run recipes/$$r.toml --out results --quiet || exit 1; done
-	$(SDM) report results/table4 --out reports --format md,csv,tex
+	$(SDM) report results/table4 results/robustness --out reports --format md,csv,tex
 	for r in navigation manipulation encodings radius theory; do \
 	  $(SDM) report results/$$r --out reports/$$r --format md,csv || exit 1; done
 
@@ -69,6 +69,11 @@ lock:
 	  p = pathlib.Path("datasets/recordings.versions.json"); \
 	  p.write_text(json.dumps({name: version(name) for name in json.loads(p.read_text())}, indent=2) + "\n")'
 	git status --short $(LOCK) datasets
+
+# The one calibrated figure of the navigation domain (docs/simulation.md): the paper-like runs'
+# sensor noise, fitted to the paper's bitwise one-copy distance to the closest location.
+calibrate: venv
+	$(PY) -m sdmtool.sim.calibrate
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .hypothesis results datasets/lizard datasets/pa10

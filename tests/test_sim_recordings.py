@@ -173,7 +173,7 @@ def test_shipped_recordings_regenerate_byte_identically(regenerated):
             f"regenerated files ({run}) differ from the shipped ones: {differing}, with the encoder "
             "versions they were written with: the simulator's output changed; regenerate the shipped "
             "files (datasets/README.md)")
-        for name in ("navigation/contact_learn.png", "navigation/contact_test5.png"):
+        for name in ("navigation/contact_learn.png", "navigation/contact_robust5.png"):
             decode = lambda data: cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)  # noqa: E731
             assert np.array_equal(decode(fresh[name]), decode(shipped[name])), (run, name)
 
@@ -274,8 +274,12 @@ def test_runs_differ_from_learning_as_specified(generated):
         return read_all(generated / "navigation" / name)["/ground_truth/pose"][0][2].pose.position
 
     learn = first_pose("lizard_learn")
-    test1 = first_pose("lizard_test1.bag")  # 3 cm to the left of the eastbound route, 1 cm on
-    assert (test1.x - learn.x, test1.y - learn.y) == pytest.approx((0.01, 0.03), abs=1e-6)
+    robust1 = first_pose("lizard_robust1.bag")  # 3 cm to the left of the eastbound route, 1 cm on
+    assert (robust1.x - learn.x, robust1.y - learn.y) == pytest.approx((0.01, 0.03), abs=1e-6)
+    # A paper-like repeat starts where the learning run did, but for its drift (at most 1 mm).
+    for k in range(1, nav.N_REPEATS + 1):
+        repeat = first_pose(f"lizard_repeat{k}.bag")
+        assert 0 < np.hypot(repeat.x - learn.x, repeat.y - learn.y) <= nav.REPEAT_DRIFT_M + 1e-9
     other = first_pose("lizard_other.mcap")
     assert (other.x, other.y) == pytest.approx((2.60, 1.90), abs=1e-9)
 
@@ -310,7 +314,7 @@ def test_manipulation_contents(generated):
 
 
 def test_pictures_are_written(generated):
-    for rel in ("navigation/contact_learn.png", "navigation/contact_test5.png",
+    for rel in ("navigation/contact_learn.png", "navigation/contact_robust5.png",
                 "manipulation/trajectory.png"):
         img = cv2.imread(str(generated / rel))
         assert img is not None and img.shape[0] > 300 and img.shape[1] > 800
@@ -334,7 +338,7 @@ def test_ingest_round_trip_navigation(generated, tmp_path):
     paths = [folder / n for n in NAV_NAMES]
     ds = ingest(paths, kind="navigation", out=tmp_path / "nav", image_topic="/camera/image_raw/compressed")
     loaded = load_dataset(tmp_path / "nav")
-    assert loaded.kind == "navigation" and len(loaded.sequences) == len(paths) == 8
+    assert loaded.kind == "navigation" and len(loaded.sequences) == len(paths) == 14
     for seq in loaded.sequences:
         assert seq.fields["image"].shape == (nav.N_VIEWS, 64, 80)
         assert seq.fields["image"].dtype == np.uint8

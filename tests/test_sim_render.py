@@ -10,6 +10,7 @@ from sdmtool.sim.navigation import (
     N_VIEWS,
     OCCLUDER,
     OTHER_ROUTE,
+    REPEAT_NOISE_DN,
     RUNS,
     VIEW_SPACING,
     RunSpec,
@@ -118,8 +119,17 @@ def test_sensor_model_brightness_contrast_and_noise():
     assert (noisy - clean)[16:48, 20:60].std() == pytest.approx(3.0, rel=0.1)
 
 
-def test_test_runs_differ_from_learning_in_the_ways_the_issue_lists():
-    tests = [r for r in RUNS if r.name.startswith("test")]
+def test_paper_like_runs_differ_from_learning_by_drift_and_noise_only():
+    repeats = [r for r in RUNS if r.name.startswith("repeat")]
+    assert [r.name for r in repeats] == [f"repeat{k}" for k in range(1, 7)]
+    for r in repeats:
+        assert r == RunSpec(r.name, lateral_drift_m=0.001, heading_drift_deg=0.1, noise_dn=REPEAT_NOISE_DN)
+    # Added after the older runs, so those keep their random streams (and shipped bytes).
+    assert [r.name for r in RUNS[:8]] == ["learn", *(f"robust{k}" for k in range(1, 7)), "other"]
+
+
+def test_robustness_runs_differ_from_learning_in_the_ways_the_issue_lists():
+    tests = [r for r in RUNS if r.name.startswith("robust")]
     assert len(tests) >= 6
     assert any(r.occluder for r in tests)
     assert any(r.blur_px > 0 for r in tests)

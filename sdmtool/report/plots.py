@@ -112,9 +112,21 @@ def _grid(count: int, width: float = 5.0, height: float = 3.6):
 
 
 def write_figures(results: list[CaseResult], out_dir: Path) -> list[Path]:
-    """Every figure the results support; returns the files written."""
+    """Every figure the results support, per main table (`report.table` of each recipe: the
+    table4 rows' figures keep plain names, another table's get its name as a prefix, e.g.
+    robustness_navigation_distances.png); returns the files written."""
+    by_table: dict[str, list[CaseResult]] = {}
+    for r in results:
+        if not r.failed:
+            by_table.setdefault(r.record["case"].get("report", {}).get("table", "table4"), []).append(r)
     written: list[Path] = []
-    ok = [r for r in results if not r.failed]
+    for table, group in sorted(by_table.items()):
+        written += _table_figures(group, out_dir, "" if table == "table4" else f"{table}_")
+    return written
+
+
+def _table_figures(ok: list[CaseResult], out_dir: Path, prefix: str) -> list[Path]:
+    written: list[Path] = []
     manipulation = [r for r in ok if r.metrics.get("domain") == "manipulation"]
     navigation = [r for r in ok if r.metrics.get("domain") == "navigation"]
 
@@ -127,7 +139,7 @@ def write_figures(results: list[CaseResult], out_dir: Path) -> list[Path]:
             predicted = a[f"predicted_index/{run}"] if run else np.zeros(0)
             plot_joints(ax, a["learnt_joints"], recalled, predicted, f"{_mode(r)}: learnt (lines), recalled (dots)")
         axes[0].legend(fontsize=7, loc="best")
-        written += save_figure(fig, out_dir / "manipulation_joints")
+        written += save_figure(fig, out_dir / f"{prefix}manipulation_joints")
 
         with_starts = [r for r in manipulation if r.metrics.get("convergence")]
         if with_starts:
@@ -137,7 +149,7 @@ def write_figures(results: list[CaseResult], out_dir: Path) -> list[Path]:
                 starts = {k.split("/", 1)[1]: v for k, v in sorted(a.items()) if k.startswith("start_predicted_index/")}
                 plot_convergence(ax, starts, int(r.metrics["items_learnt"]), f"{_mode(r)}: closed loop from other starts")
             axes[0].legend(fontsize=7)
-            written += save_figure(fig, out_dir / "manipulation_convergence")
+            written += save_figure(fig, out_dir / f"{prefix}manipulation_convergence")
 
     if navigation:
         fig, axes = _grid(len(navigation))
@@ -146,7 +158,7 @@ def write_figures(results: list[CaseResult], out_dir: Path) -> list[Path]:
             runs = {k.split("/", 1)[1]: v for k, v in sorted(a.items()) if k.startswith("predicted_index/")}
             plot_predicted_index(ax, runs, f"{_mode(r)}: {r.metrics['errors']:.1f} errors/run")
         axes[0].legend(fontsize=7)
-        written += save_figure(fig, out_dir / "navigation_predicted_index")
+        written += save_figure(fig, out_dir / f"{prefix}navigation_predicted_index")
 
     for domain, group in (("manipulation", manipulation), ("navigation", navigation)):
         if group:
@@ -154,7 +166,7 @@ def write_figures(results: list[CaseResult], out_dir: Path) -> list[Path]:
             for ax, r in zip(axes, group, strict=False):
                 plot_distance_distribution(ax, r.arrays()["query_distances"], f"{domain}, {_mode(r)}")
             axes[0].legend(fontsize=7)
-            written += save_figure(fig, out_dir / f"{domain}_distances")
+            written += save_figure(fig, out_dir / f"{prefix}{domain}_distances")
     return written
 
 

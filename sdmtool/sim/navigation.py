@@ -1,10 +1,17 @@
 """Lizard's runs through the arena: a learning run of 55 views and test runs that differ from it.
 
 The learning route is a straight stretch, a 90 degree left arc and another straight (about 2.5 m,
-one view every 4.6 cm, at 2 Hz while driving at about 0.09 m/s). Test runs drive the same route the way a
-second run of a real robot would: a few cm to the side and a few degrees off in heading (constant
-plus a slow drift), slightly different speed and start, different lighting (brightness and
-contrast), sensor noise, slight blur, and in one run an object that was not there when learning.
+one view every 4.6 cm, at 2 Hz while driving at about 0.09 m/s). Two sets of test runs drive it:
+
+- repeat1..6, the paper-like runs behind Table IV: the robot retraces the learnt route with a
+  small odometry drift (a millimetre to the side, a tenth of a degree in heading, slowly varying)
+  and sensor noise only. Their noise amplitude (`REPEAT_NOISE_DN`) is the one figure calibrated
+  on the paper, by `python -m sdmtool.sim.calibrate` (docs/simulation.md);
+- robust1..6, harder runs the way a second run of a real robot could go: a few cm to the side and a
+  few degrees off in heading (constant plus a slow drift), slightly different speed and start,
+  different lighting (brightness and contrast), more sensor noise, slight blur, and in one run an
+  object that was not there when learning.
+
 One more run drives a different path through the same arena ("not in memory").
 
 Each run becomes a list of `OutMessage`s: camera images (raw rgb8 and/or JPEG), the motion command
@@ -118,19 +125,35 @@ class RunSpec:
     occluder: bool = False  # a box in the way that was not there when learning
 
 
+# The paper-like runs: odometry drift amplitudes, fixed (not calibrated), and the sensor noise,
+# calibrated so the bitwise one-copy distance to the closest location is the paper's 6,653 bits.
+REPEAT_DRIFT_M = 0.001
+REPEAT_DRIFT_DEG = 0.1
+REPEAT_NOISE_DN = 1.0
+N_REPEATS = 6
+
+
+def repeat_run(k: int, noise_dn: float = REPEAT_NOISE_DN) -> RunSpec:
+    """Paper-like test run k (1-based): the learnt route again, small drift, sensor noise only."""
+    return RunSpec(f"repeat{k}", lateral_drift_m=REPEAT_DRIFT_M, heading_drift_deg=REPEAT_DRIFT_DEG,
+                   noise_dn=noise_dn)
+
+
 RUNS: tuple[RunSpec, ...] = (
     RunSpec("learn", noise_dn=1.0),
-    RunSpec("test1", lateral_m=0.03, heading_deg=2.0, start_m=0.01, noise_dn=2.0),
-    RunSpec("test2", lateral_m=-0.03, heading_deg=-3.0, brightness=-0.10, contrast=0.85,
+    RunSpec("robust1", lateral_m=0.03, heading_deg=2.0, start_m=0.01, noise_dn=2.0),
+    RunSpec("robust2", lateral_m=-0.03, heading_deg=-3.0, brightness=-0.10, contrast=0.85,
             noise_dn=2.5, speed_factor=0.98),
-    RunSpec("test3", lateral_m=0.01, lateral_drift_m=0.015, heading_deg=1.0, brightness=0.08,
+    RunSpec("robust3", lateral_m=0.01, lateral_drift_m=0.015, heading_deg=1.0, brightness=0.08,
             contrast=1.15, noise_dn=3.0),
-    RunSpec("test4", lateral_m=-0.015, heading_drift_deg=1.5, noise_dn=2.0, blur_px=1.2,
+    RunSpec("robust4", lateral_m=-0.015, heading_drift_deg=1.5, noise_dn=2.0, blur_px=1.2,
             start_m=-0.01),
-    RunSpec("test5", lateral_m=0.02, heading_deg=-1.5, noise_dn=2.0, occluder=True),
-    RunSpec("test6", lateral_drift_m=0.03, heading_drift_deg=3.0, start_m=0.02, brightness=0.04,
+    RunSpec("robust5", lateral_m=0.02, heading_deg=-1.5, noise_dn=2.0, occluder=True),
+    RunSpec("robust6", lateral_drift_m=0.03, heading_drift_deg=3.0, start_m=0.02, brightness=0.04,
             contrast=0.92, noise_dn=2.5, speed_factor=1.02, blur_px=0.6),
     RunSpec("other", route="other", noise_dn=2.0),
+    # Added after the others, so every earlier run keeps its random stream (and its bytes).
+    *(repeat_run(k) for k in range(1, N_REPEATS + 1)),
 )
 
 # The object that stands in the way in the occluder run: a dark bin left of the first straight.
@@ -196,13 +219,35 @@ def _route(spec: RunSpec) -> Route:
 
 
 def simulate_run(spec: RunSpec, index: int, arena: Arena, seed: int,
-                 camera: Camera | None = None, views: int = N_VIEWS) -> RunData:
+                 camera: Camera | None = None, views: int = N_VIEWS,
+                 radiance: list[np.ndarray] | None = None) -> RunData:
     """Render one run; `index` orders runs in time, `seed` makes the random parts repeatable.
 
     `camera` and `views` default to the shipped recordings' (240x192, 55 views); smaller values
-    give quick previews and tests of the same run.
+    give quick previews and tests of the same run. `radiance`: the noiseless views of this run
+    (`render_views`), to apply only the sensor (as the calibration does for each noise level).
     """
     camera = camera or Camera()
+    rng, phase, rel, poses = _views(spec, index, seed, views)
+    if radiance is None:
+        radiance = render_views(spec, index, arena, seed, camera, views)
+    images = np.stack([apply_sensor(r, spec, rng) for r in radiance])
+    start = EPOCH_NS + index * RUN_GAP_NS
+    return RunData(spec, start, start + rel, poses, images, phase)
+
+
+def render_views(spec: RunSpec, index: int, arena: Arena, seed: int,
+                 camera: Camera | None = None, views: int = N_VIEWS) -> list[np.ndarray]:
+    """The noiseless radiance of each view of a run (what the sensor then turns into images)."""
+    camera = camera or Camera()
+    _, _, _, poses = _views(spec, index, seed, views)
+    world = arena.with_boxes(OCCLUDER) if spec.occluder else arena
+    return [render(world, camera, *p) for p in poses]
+
+
+def _views(spec: RunSpec, index: int, seed: int, views: int):
+    """The run's random stream, drift phases, view times (ns since its start) and poses; the
+    stream is left where the sensor noise takes over, whatever the sensor's settings."""
     rng = np.random.default_rng([seed, 11, index])
     route = _route(spec)
     phase = rng.uniform(0, 2 * np.pi, size=2)
@@ -211,11 +256,7 @@ def simulate_run(spec: RunSpec, index: int, arena: Arena, seed: int,
     jitter = np.round(rng.normal(0.0, 4e6, size=views)).astype(np.int64)
     rel = np.arange(views, dtype=np.int64) * FRAME_PERIOD_NS + jitter
     rel[0] = 0  # the run (and its log) starts with the first view
-    poses = pose_at(rel)
-    world = arena.with_boxes(OCCLUDER) if spec.occluder else arena
-    images = np.stack([apply_sensor(render(world, camera, *p), spec, rng) for p in poses])
-    start = EPOCH_NS + index * RUN_GAP_NS
-    return RunData(spec, start, start + rel, poses, images, phase)
+    return rng, phase, rel, pose_at(rel)
 
 
 def _quaternion_z(yaw: float) -> tuple[float, float, float, float]:

@@ -2,9 +2,10 @@
 
 Navigation (`simulate_navigation`), in OUT:
     lizard_learn/          rosbag2, MCAP storage: learning run, raw rgb8 + JPEG twin, cmd, pose
-    lizard_test1..6.bag    ROS 1 bags: the six test runs, JPEG images, cmd, pose
+    lizard_repeat1..6.bag  ROS 1 bags: the six paper-like test runs, JPEG images, cmd, pose
+    lizard_robust1..6.bag  ROS 1 bags: the six harder (robustness) test runs, as above
     lizard_other.mcap      plain MCAP (mcap-ros2-support): a different path, JPEG, cmd, pose
-    contact_learn.png, contact_test5.png
+    contact_learn.png, contact_robust5.png
 Manipulation (`simulate_manipulation`), in OUT:
     pa10_learn/            rosbag2, MCAP storage: the 256-sample grasp trajectory
     pa10_noisy.bag         ROS 1 bag: the same motion with encoder noise
@@ -29,10 +30,11 @@ from sdmtool.sources.write import write_recording
 NAVIGATION_FILES: dict[str, tuple[str, str, bool]] = {
     # run name -> (file name, format, carries raw rgb8 images)
     "learn": ("lizard_learn", "rosbag2", True),
-    **{f"test{k}": (f"lizard_test{k}.bag", "rosbag1", False) for k in range(1, 7)},
+    **{f"robust{k}": (f"lizard_robust{k}.bag", "rosbag1", False) for k in range(1, 7)},
     "other": ("lizard_other.mcap", "mcap", False),
+    **{f"repeat{k}": (f"lizard_repeat{k}.bag", "rosbag1", False) for k in range(1, navigation.N_REPEATS + 1)},
 }
-NAVIGATION_PICTURES = ("contact_learn.png", "contact_test5.png")
+NAVIGATION_PICTURES = ("contact_learn.png", "contact_robust5.png")
 
 MANIPULATION_FILES: dict[str, tuple[str, str]] = {
     "learn": ("pa10_learn", "rosbag2"),
@@ -92,8 +94,8 @@ def simulate_navigation(out: Path | str, seed: int = 0, *, overwrite: bool = Fal
     by_name = {run.spec.name: run for run in runs}
     written.append(pictures.contact_sheet(by_name["learn"].images, out / NAVIGATION_PICTURES[0],
                                           title=f"learning run, {views} views (seed {seed})"))
-    written.append(pictures.contact_sheet(by_name["test5"].images, out / NAVIGATION_PICTURES[1],
-                                          title=f"test run 5: offsets, noise, occluder (seed {seed})"))
+    written.append(pictures.contact_sheet(by_name["robust5"].images, out / NAVIGATION_PICTURES[1],
+                                          title=f"robustness run 5: offsets, noise, occluder (seed {seed})"))
     return written
 
 
