@@ -7,6 +7,7 @@ to one mode, the wrong increase column, every finding "holding".
 """
 
 import io
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -270,3 +271,54 @@ def test_agreement_factors_medians_and_cells_within_2x_against_a_hand_made_table
     assert summary.loc["navigation", "within_2x"] == 4 and summary.loc["manipulation", "within_2x"] == 4
     assert summary.loc["all", "within_2x"] == 8 and summary.loc["all", "cells"] == 12
     assert factor(0, 0) == 1.0 and factor(3, 0) == float("inf") and factor(2, 8) == 4.0
+
+
+# ------------------------------------------------------------------- defaults and notes
+
+DEFAULTS = """
+name = "defaults"
+[dataset]
+path = "{nav}"
+learn = "learn"
+test = ["t1", "t2"]
+[layout]
+preset = "navigation"
+image_size = [20, 16]
+[encoding]
+name = "nbc"
+[memory]
+copies = {copies}
+[protocol]
+name = "navigation-replay"
+queries = {queries}
+"""
+
+
+@pytest.mark.parametrize("copies", [1, 5])
+def test_default_memory_holds_views_times_copies_locations(tmp_path, data_dir, copies):
+    # Recipe defaults: reallocation, learning radius 0, dynamic reading radius. Every learnt view
+    # (12) gets `copies` locations of its own, whatever the test runs are.
+    path = write_recipe_file(tmp_path, DEFAULTS.format(nav=data_dir / "nav", copies=copies, queries=10))
+    (p,) = runner.plan(load_recipe(path), tmp_path / "r")
+    metrics, _ = runner.execute_case(p.payload())
+    assert [r["hard_locations"] for r in metrics["runs"]] == [12 * copies, 12 * copies]
+    assert metrics["notes"] == []
+
+
+def test_more_queries_than_frames_is_said_in_the_result_and_the_report(tmp_path, data_dir):
+    from click.testing import CliRunner
+
+    from sdmtool.cli import main
+
+    path = write_recipe_file(tmp_path, DEFAULTS.format(nav=data_dir / "nav", copies=1, queries=100))
+    cli = CliRunner()
+    run = cli.invoke(main, ["run", str(path), "--out", str(tmp_path / "r"), "-q", "-j", "1"])
+    assert run.exit_code == 0, run.output
+    (p,) = runner.plan(load_recipe(path), tmp_path / "r")
+    metrics = json.loads(p.path.read_text())["metrics"]
+    assert metrics["queries"] == 24 and metrics["queries_requested"] == 100
+    (note,) = metrics["notes"]
+    assert "asks for 100 queries but there are only 24 test frames" in note
+    report = cli.invoke(main, ["report", str(tmp_path / "r"), "--out", str(tmp_path / "rep"), "--format", "md", "--no-plots"])
+    assert report.exit_code == 0
+    assert "asks for 100 queries but there are only 24 test frames" in (tmp_path / "rep" / "table4.md").read_text()
