@@ -76,6 +76,9 @@ def run(recipe: str, dry_run: bool, jobs: int | None, out_dir: str, force: bool,
     rows = summary_rows(planned)
     if rows:
         click.echo(format_rows(rows))
+    for name, record in outcome.results.items():
+        for note in record["metrics"].get("notes", []):
+            click.echo(f"note: {name}: {note}", err=True)
     for name, error in outcome.failed.items():
         click.echo(f"failed: {name}: {error}", err=True)
     if not outcome.ok:

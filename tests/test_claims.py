@@ -314,6 +314,7 @@ def test_more_queries_than_frames_is_said_in_the_result_and_the_report(tmp_path,
     cli = CliRunner()
     run = cli.invoke(main, ["run", str(path), "--out", str(tmp_path / "r"), "-q", "-j", "1"])
     assert run.exit_code == 0, run.output
+    assert "note: defaults: protocol.queries asks for 100 queries but there are only 24 test frames" in run.output
     (p,) = runner.plan(load_recipe(path), tmp_path / "r")
     metrics = json.loads(p.path.read_text())["metrics"]
     assert metrics["queries"] == 24 and metrics["queries_requested"] == 100
