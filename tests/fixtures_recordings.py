@@ -408,10 +408,10 @@ def navigation_streams(n: int = 8, period_ns: int = 100_000_000, *, image_kind: 
     return {"/camera/image": camera, "/cmd_vel": motion, "/ground_truth": pose}
 
 
-def joint_angles_deg(n: int) -> np.ndarray:
-    """A smooth six-joint trajectory in degrees, (n, 6)."""
+def joint_angles_deg(n: int, joints: int = 6) -> np.ndarray:
+    """A smooth trajectory in degrees, (n, joints)."""
     t = np.arange(n, dtype=np.float64)
-    return np.stack([10 * (k + 1) * np.sin(0.1 * t + k) for k in range(6)], axis=1)
+    return np.stack([10 * (k + 1) * np.sin(0.1 * t + k) for k in range(joints)], axis=1)
 
 
 def tool_poses(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -431,9 +431,10 @@ def manipulation_streams(
     names: Iterable[str] = JOINT_NAMES,
     pose_offset_ns: int = 3_000_000,
 ) -> Streams:
-    """JointState (radians, reversed name order to test selection) and tool poses 3 ms later."""
+    """JointState (radians, reversed name order to test selection) and tool poses 3 ms later;
+    as many joints as names (`joint_angles_deg` columns in name order)."""
     names = list(names)
-    deg = joint_angles_deg(n)
+    deg = joint_angles_deg(n, len(names))
     xyz, rpy = tool_poses(n)
     joints, poses = [], []
     for i in range(n):

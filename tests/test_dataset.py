@@ -65,10 +65,38 @@ def test_schema_version_and_tampering_are_refused(tmp_path):
 
 def test_wrong_field_shape_is_refused(tmp_path):
     ds = small_dataset()
-    ds.sequences[0].fields["joints"] = ds.sequences[0].fields["joints"][:, :5]
+    ds.sequences[0].fields["pose"] = ds.sequences[0].fields["pose"][:, :5]
     out = save_dataset(ds, tmp_path / "ds")
-    with pytest.raises(DatasetError, match="field 'joints' is float64\\(5, 5\\); expected float64 \\(n, 6\\)"):
+    with pytest.raises(DatasetError, match="field 'pose' is float64\\(5, 5\\); expected float64 \\(n, 6\\)"):
         load_dataset(out)
+
+
+@pytest.mark.parametrize(("joints", "message"), [(0, "has 0 joints; expected 1 to 32"), (33, "has 33 joints; expected 1 to 32")])
+def test_joint_count_must_be_1_to_32(tmp_path, joints, message):
+    ds = small_dataset()
+    for seq in ds.sequences:
+        seq.fields["joints"] = np.zeros((len(seq), joints))
+    with pytest.raises(DatasetError, match=message):
+        load_dataset(save_dataset(ds, tmp_path / "ds"))
+
+
+def test_any_joint_count_round_trips_with_its_names(tmp_path):
+    ds = small_dataset()
+    for seq in ds.sequences:
+        seq.fields["joints"] = np.zeros((len(seq), 7))
+        del seq.fields["pose"]
+    loaded = load_dataset(save_dataset(ds, tmp_path / "ds"))
+    assert loaded.manifest["joint_names"] == ["j1", "j2", "j3", "j4", "j5", "j6", "j7"]  # nobody named them
+    outline = loaded.outline()
+    assert outline.joint_names == tuple(f"j{k}" for k in range(1, 8)) and not outline.has_pose
+    assert outline.fields["joints"] == ("float64", (7,))
+
+
+def test_sequences_with_other_joints_are_refused(tmp_path):
+    ds = small_dataset()
+    ds.sequences[1].fields["joints"] = np.zeros((3, 7))
+    with pytest.raises(DatasetError, match="sequence 'test' has fields joints\\[7\\], pose\\[6\\]; expected those of 'learn': joints\\[6\\]"):
+        load_dataset(save_dataset(ds, tmp_path / "ds"))
 
 
 def test_existing_output_refused_and_force_replaces_atomically(tmp_path):

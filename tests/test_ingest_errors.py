@@ -167,8 +167,9 @@ def test_joint_names_missing_from_some_messages(tmp_path):
 
 
 def test_too_many_joints_without_a_choice(tmp_path):
-    path = write_recording(tmp_path, "arm", "bag", manipulation_streams(n=3, names=[*JOINT_NAMES, "gripper"]))
-    assert "field name holds 7 joints" in run_ingest(tmp_path, [path], "manipulation")
+    path = write_recording(tmp_path, "arm", "bag", manipulation_streams(n=3, names=[f"q{k}" for k in range(33)]))
+    line = run_ingest(tmp_path, [path], "manipulation")
+    assert f"{path}, topic /joint_states, message 0: field name holds 33 joints; expected 1 to 32" in line
 
 
 def test_existing_output_is_refused_unless_forced(tmp_path):

@@ -12,13 +12,13 @@ from collections import deque
 from collections.abc import Callable
 from collections.abc import Sequence as Seq
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from sdmtool import __version__
-from sdmtool.dataset.model import KINDS, Dataset, Sequence
+from sdmtool.dataset.model import KINDS, MAX_JOINTS, Dataset, Sequence
 from sdmtool.dataset.preprocess import (
     Preprocessing,
     opencv_single_threaded,
@@ -40,14 +40,13 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
 # Roles per kind: True = required, False = optional (used when present).
 KIND_ROLES: dict[str, dict[str, bool]] = {
     "navigation": {"image": True, "motion": False, "pose": False},
-    "manipulation": {"joints": True, "pose": True},
+    "manipulation": {"joints": True, "pose": False},  # without a pose the dataset holds joints only
 }
 ROLE_OPTION = {"image": "--image-topic", "joints": "--joint-topic", "pose": "--pose-topic", "motion": "--motion-topic"}
 NONE_TOPIC = "none"  # `--pose-topic none` / `--motion-topic none`: do not use that optional role
 DEFAULT_TOLERANCE_S = 0.1
 MAX_RATE_HZ = 1000.0  # far above any camera or joint encoder; keeps the resampling grid small
 MAX_TOLERANCE_S = 1e6  # about 11 days; keeps the tolerance a small int64 of nanoseconds
-N_JOINTS = 6
 # Worker threads: one hashes the sources while the others preprocess frames (jpeg decoding can
 # use several); two even on a 2-CPU machine, where the hash alone keeps one busy.
 WORKERS = max(2, min(4, os.cpu_count() or 2))
@@ -363,13 +362,18 @@ BATCHED_COLLECTORS: dict[str, type[_BatchedCollector]] = {convert.IMAGE: _RawIma
 
 
 def _joint_converter(rec: Recording, topic: str, names: list[str] | None, chosen: list[list[str]]):
+    """Joint positions (degrees) of the named joints, or of all joints in the first message's order."""
+
     def one(msg) -> np.ndarray:
         if not chosen:
             picked = names if names is not None else list(msg.name)
-            if len(picked) != N_JOINTS:
+            repeated = sorted({n for n in picked if picked.count(n) > 1})
+            if repeated:
+                raise ValueError(f"field name repeats joint(s) {', '.join(repeated)}; expected each joint once")
+            if not 1 <= len(picked) <= MAX_JOINTS:
                 raise ValueError(
-                    f"field name holds {len(picked)} joints ({', '.join(picked) or 'none'}); "
-                    f"expected {N_JOINTS}: choose them in order with --joints a,b,c,d,e,f"
+                    f"field name holds {len(picked)} joints; expected 1 to {MAX_JOINTS}: "
+                    "choose them in order with --joints a,b,c"
                 )
             chosen.append(list(picked))
         return convert.joint_positions(msg, chosen[0])
@@ -484,12 +488,15 @@ class IngestOptions:
     rate_hz: float | None = None
     typestore: str | None = None
     tolerance_s: float = DEFAULT_TOLERANCE_S
+    first_pose: str | None = None  # manipulation, after the first recording: its pose topic ("" for none)
 
 
 def _read_streams(rec: Recording, opts: IngestOptions, notes: _Notes, workers: Executor | None) -> tuple[dict[str, Stream], dict]:
     given = {"image": opts.image_topic, "joints": opts.joint_topic, "pose": opts.pose_topic, "motion": opts.motion_topic}
     roles = {role: pick_topic(rec, role, given[role], req) for role, req in KIND_ROLES[opts.kind].items()}
     roles = {role: topic for role, topic in roles.items() if topic is not None}
+    if opts.kind == "manipulation" and opts.first_pose is not None:
+        _check_pose_like_first(rec, roles.get("pose"), opts.first_pose)
     types = rec.topic_types()
     chosen_joints: list[list[str]] = []
     collectors: dict[str, _Collector] = {}
@@ -537,6 +544,20 @@ def _read_streams(rec: Recording, opts: IngestOptions, notes: _Notes, workers: E
     return streams, info
 
 
+def _check_pose_like_first(rec: Recording, pose: str | None, first_pose: str) -> None:
+    """Every recording of a manipulation dataset has a tool pose, or none has: one item layout serves them all."""
+    if pose is None and first_pose:
+        raise RecordingError(
+            f"{rec.path}: no pose topic, but the first recording has one ({first_pose}); "
+            "expected a pose topic in every recording, or --pose-topic none for joints only"
+        )
+    if pose is not None and not first_pose:
+        raise RecordingError(
+            f"{rec.path}, topic {pose}: a tool pose, but the first recording has none; "
+            "pass --pose-topic none to ingest joints only"
+        )
+
+
 def _navigation_fields(streams: dict[str, Stream], where: str, tol: int, notes: _Notes) -> tuple[dict, dict]:
     frames = streams["image"]
     fields = {"image": frames.values, "log_time_ns": frames.log_ns, "stamp_ns": frames.stamp_ns}
@@ -561,7 +582,9 @@ def _navigation_fields(streams: dict[str, Stream], where: str, tol: int, notes: 
 
 def _manipulation_fields(streams: dict[str, Stream], where: str, tol: int, notes: _Notes) -> tuple[dict, dict]:
     joints = streams["joints"]
-    p = pair(joints, streams["pose"], "pose", where, tol, notes, optional=False)
+    if "pose" not in streams:
+        return {"joints": joints.values.astype(np.float64), "log_time_ns": joints.log_ns, "stamp_ns": joints.stamp_ns}, {}
+    p = pair(joints, streams["pose"], "pose", where, tol, notes, optional=True)
     keep = p.matched
     if not keep.all():
         notes.warn(f"{where}, topic {joints.topic}: {int(np.count_nonzero(~keep))} joint state(s) without a tool pose within tolerance; dropped")
@@ -597,6 +620,24 @@ def ingest_recording(
     fields["i"] = np.arange(n, dtype=np.int32)
     entry = {"label": label, "source": str(path), "typestore": typestore, **info, **extra}
     return Sequence(label, fields), entry
+
+
+def _check_joint_option(joints: Seq[str]) -> None:
+    """--joints: 1 to MAX_JOINTS distinct, non-empty names."""
+    if not 1 <= len(joints) <= MAX_JOINTS:
+        raise UsageError(f"--joints names {len(joints)} joint(s); expected 1 to {MAX_JOINTS}, comma-separated")
+    if not all(joints):
+        raise UsageError(f"--joints {','.join(joints)!r} has an empty name; expected names separated by single commas")
+    repeated = sorted({j for j in joints if list(joints).count(j) > 1})
+    if repeated:
+        raise UsageError(f"--joints names {', '.join(repeated)} more than once; expected each joint once")
+
+
+def _arm_preprocessing(pose: bool) -> dict[str, str]:
+    steps = {"joints": "radians -> degrees"}
+    if pose:
+        steps["pose"] = "quaternion -> roll, pitch, yaw degrees"
+    return steps
 
 
 def _labels(paths: Seq[Path], labels: Seq[str] | None) -> list[str]:
@@ -640,8 +681,8 @@ def ingest(
         raise UsageError(f"--kind {kind!r} is unknown; expected one of {', '.join(KINDS)}")
     if not paths:
         raise UsageError("no recording given; expected at least one PATH")
-    if joints is not None and len(joints) != N_JOINTS:
-        raise UsageError(f"--joints names {len(joints)} joint(s); expected {N_JOINTS}")
+    if joints is not None:
+        _check_joint_option(joints)
     # finite and capped: the resampling grid and the nanosecond tolerance must stay small int64s
     if rate_hz is not None and not 0 < rate_hz <= MAX_RATE_HZ:
         raise UsageError(f"--rate {rate_hz:g} is out of range; expected a rate in Hz above 0 and at most {MAX_RATE_HZ:g}, e.g. 8")
@@ -671,6 +712,13 @@ def ingest(
                 seq, entry = ingest_recording(path, label, seq_id, opts, notes, workers)
                 sequences.append(seq)
                 entries.append(entry)
+                if kind == "manipulation" and seq_id == 0:
+                    # the first recording fixes the joints (names, order) and whether items carry a pose
+                    first_pose = entry["topics"].get("pose", {}).get("name", "")
+                    opts = replace(opts, joints=tuple(entry["joint_names"]), first_pose=first_pose)
+                    if not first_pose:
+                        why = "--pose-topic none" if (pose_topic or "").lower() == NONE_TOPIC else f"no pose topic in {path}"
+                        notes.note(f"dataset has joints only ({why}): items hold {len(opts.joints)} joints, seq_id and i")
             digests = [f.result() for f in pending]
         except BaseException:
             for f in pending:
@@ -684,11 +732,13 @@ def ingest(
         "created_by": f"sdmtool {__version__}",
         "sources": sources,
         "sequences": entries,
-        "preprocessing": opts.preprocessing.describe() if kind == "navigation" else {"joints": "radians -> degrees", "pose": "quaternion -> roll, pitch, yaw degrees"},
+        "preprocessing": opts.preprocessing.describe() if kind == "navigation" else _arm_preprocessing("pose" in sequences[0].fields),
         "pairing": {"method": "nearest stamp", "tolerance_s": tolerance_s, "resample_hz": rate_hz},
         "report": notes.lines,
         "warnings": notes.warnings,
     }
+    if kind == "manipulation":
+        manifest["joint_names"] = list(opts.joints or ())
     dataset = Dataset(kind, sequences, manifest)
     if out is not None:
         save_dataset(dataset, out, force=force)

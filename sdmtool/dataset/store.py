@@ -14,7 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
-from sdmtool.dataset.model import KINDS, UNITS, Dataset, Sequence, check_fields, content_sha256
+from sdmtool.dataset.model import (
+    KINDS,
+    UNITS,
+    Dataset,
+    Sequence,
+    check_alike,
+    check_fields,
+    content_sha256,
+)
 from sdmtool.errors import DatasetError
 
 SCHEMA = "sdmtool.dataset"
@@ -52,6 +60,8 @@ def save_dataset(dataset: Dataset, out: Path | str, *, force: bool = False) -> P
         units={k: v for k, v in UNITS.items() if any(k in s.fields for s in dataset.sequences)},
         fields=sorted({name for s in dataset.sequences for name in s.fields}),
     )
+    if dataset.kind == "manipulation":  # the names of the joints columns, in order (j1..jN when nobody named them)
+        manifest["joint_names"] = list(dataset.outline().joint_names)
     previous = {s.get("label"): s for s in manifest.get("sequences", [])}
     manifest["sequences"] = [
         {
@@ -122,6 +132,9 @@ def _check_manifest_shape(file: Path, manifest: dict) -> None:
         fields = entry.get("fields", {})
         if not isinstance(fields, dict) or not all(isinstance(spec, dict) for spec in fields.values()):
             raise DatasetError(f"{where}.fields is not an object of name -> {{dtype, shape}}; expected what `sdmtool ingest` writes")
+    names = manifest.get("joint_names")
+    if names is not None and not (isinstance(names, list) and all(isinstance(n, str) and n for n in names)):
+        raise DatasetError(f"{file}: field joint_names is {names!r}; expected a list of joint names")
     sources = manifest.get("sources", [])
     if not isinstance(sources, list):
         raise DatasetError(f"{file}: field sources is {type(sources).__name__}; expected a list of source entries")
@@ -164,6 +177,13 @@ def load_dataset(path: Path | str) -> Dataset:
         if problems := check_fields(kind, seq):
             raise DatasetError(f"{path}: {problems[0]}")
         sequences.append(seq)
+    if problems := check_alike(kind, sequences):
+        raise DatasetError(f"{path}: {problems[0]}")
+    names = manifest.get("joint_names")
+    if names is not None and sequences and "joints" in sequences[0].fields and len(names) != sequences[0].fields["joints"].shape[1]:
+        raise DatasetError(
+            f"{path / MANIFEST}: field joint_names lists {len(names)} joints; the arrays hold {sequences[0].fields['joints'].shape[1]}"
+        )
     dataset = Dataset(kind, sequences, manifest, path)
     if (have := content_sha256(kind, sequences)) != manifest.get("content_sha256"):
         raise DatasetError(
