@@ -60,9 +60,13 @@ def run(recipe: str, dry_run: bool, jobs: int | None, out_dir: str, force: bool,
     loaded = load_recipe(recipe)
     planned = runner.plan(loaded, Path(out_dir))
     if dry_run:
+        from sdmtool.recipe_check import describe_layouts
+
         rows = runner.describe(planned)
         click.echo(f"{loaded.name}: {len(rows)} case(s)")
         click.echo(format_rows(rows))
+        for line in describe_layouts(loaded.cases):
+            click.echo(line)
         return
     if scheduler is not None:
         factory = cluster.dask_executor_factory(where, planned)

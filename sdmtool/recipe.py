@@ -8,7 +8,10 @@ two ways of making several cases out of one file:
 - `[sweep]`: lists over dotted keys (`"memory.copies" = [1, 5]`), expanded as a grid.
 
 Cases = variants x grid. Every problem in every case is reported at once, each with its dotted
-path, what was expected and what was found; unknown keys get a "did you mean".
+path, what was expected and what was found; unknown keys get a "did you mean". Cases whose
+dataset is there are also checked against it (`recipe_check.py`: protocol against the dataset's
+kind, run labels, layout against its fields), and the manipulation preset takes its joints and
+pose from it.
 """
 
 from __future__ import annotations
@@ -27,7 +30,14 @@ from typing import Any, Literal
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from sdmtool.errors import RecipeError
+from sdmtool.errors import DatasetError, RecipeError
+from sdmtool.recipe_check import (
+    Outlines,
+    check_layout_for_protocol,
+    check_protocol,
+    check_runs,
+    resolve_layout,
+)
 
 ENCODING_NAMES = ("nbc", "gray", "optimised", "sum-code", "arithmetic")
 # The paper's names for the three modes of Table IV, keyed by our encoding names.
@@ -53,15 +63,31 @@ class FieldSpec(_Strict):
     role: Literal["address", "data", "both"] = "data"
 
 
+class OverrideSpec(_Strict):
+    range: tuple[float, float] | None = None
+    resolution: float | None = Field(None, gt=0)
+
+
 class LayoutSpec(_Strict):
     preset: Literal["navigation", "manipulation"] | None = None
     image_size: tuple[int, int] = Field((80, 64), description="width x height of the navigation image")
     fields: list[FieldSpec] | None = None
+    joints: list[str] | None = Field(
+        None, description="manipulation preset: the dataset's joint names, in item order (fields j1..jN); filled in from the dataset"
+    )
+    pose: bool | None = Field(None, description="manipulation preset: items carry the tool pose (default: when the dataset has one)")
+    override: dict[str, OverrideSpec] = Field(
+        default_factory=dict, description="range and resolution per quantity (joints, position, orientation), field or joint name"
+    )
 
     @model_validator(mode="after")
     def _preset_or_fields(self) -> LayoutSpec:
         if (self.preset is None) == (self.fields is None):
             raise ValueError("give exactly one of 'preset' or 'fields'")
+        if self.preset != "manipulation" and (self.joints is not None or self.pose is not None):
+            raise ValueError("layout: 'joints' and 'pose' apply to the manipulation preset only")
+        if self.joints is not None and (not self.joints or len(set(self.joints)) != len(self.joints)):
+            raise ValueError(f"layout.joints: expected distinct joint names, got {self.joints!r}")
         return self
 
 
@@ -204,6 +230,7 @@ def recipe_from_dict(raw: dict[str, Any], *, path: Path) -> Recipe:
     seen: set[str] = set()
     case_problems: dict[str, list[str]] = {}  # problem -> the cases it appears in
     n_cases = 0
+    outlines = Outlines()  # each dataset's manifest read once
     for vi, variant in enumerate(variants):
         variant = dict(variant)
         vname = variant.pop("name", None)
@@ -218,17 +245,11 @@ def recipe_from_dict(raw: dict[str, Any], *, path: Path) -> Recipe:
             label = _case_name(vname, point) or name
             doc = {"recipe": name, "name": label, **doc}
             n_cases += 1
-            try:
-                case = Case.model_validate(doc)
-            except pydantic.ValidationError as exc:
-                for line in _format_errors(exc):
-                    case_problems.setdefault(line, []).append(label)
+            case, found = _checked_case(doc, path.resolve().parent, outlines)
+            for line in found:
+                case_problems.setdefault(line, []).append(label)
+            if case is None:
                 continue
-            if case.encoding is not None and case.layout is not None:
-                codec_problem = _codec_problem(case)
-                if codec_problem:
-                    case_problems.setdefault(codec_problem, []).append(label)
-                    continue
             if label in seen:
                 problems.append(f"case name {label!r} is produced twice; give the variants distinct names")
             seen.add(label)
@@ -249,16 +270,58 @@ def recipe_from_dict(raw: dict[str, Any], *, path: Path) -> Recipe:
     )
 
 
-def _codec_problem(case: Case) -> str | None:
+def _checked_case(doc: dict[str, Any], base_dir: Path, outlines: Outlines) -> tuple[Case | None, list[str]]:
+    """(the case resolved against its dataset, or None when it has problems; every problem found).
+
+    A case whose tables fail validation is still checked against its dataset with the tables that
+    pass, so a key typo does not hide a bad run label."""
+    problems: list[str] = []
+    try:
+        case: Case | None = Case.model_validate(doc)
+    except pydantic.ValidationError as exc:
+        case, problems = None, _format_errors(exc)
+    dataset = case.dataset if case else _section(doc, "dataset", DatasetSpec)
+    protocol = case.protocol if case else _section(doc, "protocol", ProtocolSpec)
+    layout = case.layout if case else _section(doc, "layout", LayoutSpec)
+    if dataset is not None:
+        try:
+            outline = outlines.get((base_dir / dataset.path).resolve())
+        except DatasetError as exc:
+            return None, [*problems, f"dataset.path: {exc}"]
+        if outline is not None:
+            problems += check_runs(outline, dataset, protocol)
+            wrong_kind = check_protocol(outline, protocol) if protocol is not None else []
+            problems += wrong_kind
+            if layout is not None and not wrong_kind:
+                layout, layout_problems = resolve_layout(layout, outline)
+                problems += layout_problems
+                if case is not None:
+                    case = case.model_copy(update={"layout": layout})
+    if case is not None and not problems and case.encoding is not None and case.layout is not None:
+        problems += _codec_problems(case)
+    return (None if problems else case), problems
+
+
+def _section(doc: dict[str, Any], key: str, model: type[BaseModel]) -> Any:
+    """One table of a case validated on its own (None when it is missing or has problems of its own)."""
+    try:
+        return model.model_validate(doc.get(key))
+    except pydantic.ValidationError:
+        return None
+
+
+def _codec_problems(case: Case) -> list[str]:
     """Build the case's codec now, so a layout or encoding option that cannot work is a recipe problem."""
     from sdmtool.errors import EncodingError
     from sdmtool.experiments.setup import build_codec
 
     try:
-        build_codec(case)
-    except (EncodingError, RecipeError) as exc:
-        return f"encoding: {exc}"
-    return None
+        codec = build_codec(case)
+    except EncodingError as exc:
+        return [f"encoding: {exc}"]
+    except RecipeError as exc:
+        return [str(exc)]
+    return check_layout_for_protocol(list(codec.layout.names), case.protocol)
 
 
 def _sweep_grid(sweep: Any) -> tuple[list[list[tuple[str, Any]]], list[str]]:

@@ -13,7 +13,6 @@ import numpy as np
 
 KINDS = ("navigation", "manipulation")
 MAX_JOINTS = 32  # joints per arm a manipulation dataset may hold (1 to 32)
-POSE_FIELDS = ("x", "y", "z", "roll", "pitch", "yaw")  # the columns of `pose`
 
 # Fields every sequence of a kind must carry: name -> (dtype, shape after the frame axis, None
 # for "any shape"; a None inside the shape is "any length" on that axis). Extra fields are allowed

@@ -12,6 +12,7 @@ from sdmtool.encoding.layout import (
     layout_from_spec,
     manipulation_layout,
     navigation_layout,
+    with_overrides,
 )
 from sdmtool.encoding.transitions import (
     code_table,
@@ -38,4 +39,5 @@ __all__ = [
     "table_one",
     "undesirable_transitions",
     "vector_distance_matrix",
+    "with_overrides",
 ]

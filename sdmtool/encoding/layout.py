@@ -1,7 +1,8 @@
 """Item layouts: the fields of one item, in order, and which of them form the address.
 
 A layout knows nothing about bits; a codec (``codec.py``) turns a layout plus an encoding into
-item vectors. The two presets are the paper's item vectors (eq. 3 and eq. 4).
+item vectors. The two presets are the paper's item vectors (eq. 3 and eq. 4); the manipulation
+one is built for the dataset's own joints, with or without the tool pose.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ class Field:
     high: float | None = None
     resolution: float | None = None
     role: str = "data"
+    quantity: str = ""  # what the field measures (a key of QUANTITIES) when it has a declared default
 
     def __post_init__(self) -> None:
         where = f"field {self.name!r}"
@@ -203,32 +205,91 @@ def navigation_layout(height: int = 64, width: int = 80, sum_code_bits: int = 16
     )
 
 
-def manipulation_layout(
-    joint_limit: float = 255.0,
-    joint_resolution: float = 0.5,
-    position_limit: float = 1.5,
-    position_resolution: float = 0.005,
-    angle_resolution: float = 1.0,
-) -> Layout:
-    """The paper's manipulation item (eq. 4): <j1..j6, x, y, z, roll, pitch, yaw, seq_id, i>.
+@dataclass(frozen=True)
+class Quantity:
+    """A kind of manipulation field: its unit and the declared range and sum-code resolution every
+    field of that kind gets unless a recipe overrides them (``layout.override``)."""
 
-    Addressed by the six joint angles (degrees, +-255 as the PA10's software limits). Positions
-    are metres within +-``position_limit``, orientation angles degrees within +-180. The
-    resolutions only matter for sum-code; seq_id and i stay in natural binary there.
+    unit: str
+    low: float
+    high: float
+    resolution: float
+
+
+# The declared defaults, per unit and what the unit measures. The joint range is the PA10's
+# software limit (+-255 deg, paper footnote 1), wide enough for every common arm (the Panda's
+# joints stay within +-166 deg); orientation angles are bounded by +-180 deg anyway.
+QUANTITIES: dict[str, Quantity] = {
+    "joints": Quantity("deg", -255.0, 255.0, 0.5),  # joint angles, half a degree per sum-code bit
+    "position": Quantity("m", -1.5, 1.5, 0.005),  # tool x, y, z, 5 mm
+    "orientation": Quantity("deg", -180.0, 180.0, 1.0),  # tool roll, pitch, yaw, 1 degree
+}
+POSITION_FIELDS = ("x", "y", "z")
+ORIENTATION_FIELDS = ("roll", "pitch", "yaw")
+
+
+def _quantity_field(name: str, quantity: str, role: str = "data") -> Field:
+    q = QUANTITIES[quantity]
+    return Field(name, "float64", (), q.low, q.high, q.resolution, role, quantity)
+
+
+def manipulation_layout(joints: int = 6, pose: bool = True) -> Layout:
+    """The manipulation item (paper eq. 4): <j1..jN, [x, y, z, roll, pitch, yaw,] seq_id, i>.
+
+    Addressed by the N joint angles (degrees); the tool pose (metres, degrees) is stored data when
+    the dataset has one. Ranges and resolutions are the declared defaults of ``QUANTITIES`` (they
+    only matter for sum-code and for range checks; seq_id and i stay in natural binary there).
+    The PA10's six joints with the pose give the paper's 12 float64 + 2 int32 = 832 bits.
     """
-    joints = [
-        Field(f"j{k}", "float64", (), -joint_limit, joint_limit, joint_resolution, "address")
-        for k in range(1, 7)
-    ]
-    position = [
-        Field(n, "float64", (), -position_limit, position_limit, position_resolution)
-        for n in ("x", "y", "z")
-    ]
-    angles = [
-        Field(n, "float64", (), -180.0, 180.0, angle_resolution) for n in ("roll", "pitch", "yaw")
-    ]
-    ids = [Field("seq_id", "int32"), Field("i", "int32")]
-    return Layout("manipulation", (*joints, *position, *angles, *ids))
+    if not isinstance(joints, int) or joints < 1:
+        raise EncodingError(f"a manipulation item needs at least one joint, got {joints!r}")
+    fields = [_quantity_field(f"j{k}", "joints", "address") for k in range(1, joints + 1)]
+    if pose:
+        fields += [_quantity_field(n, "position") for n in POSITION_FIELDS]
+        fields += [_quantity_field(n, "orientation") for n in ORIENTATION_FIELDS]
+    fields += [Field("seq_id", "int32"), Field("i", "int32")]
+    return Layout("manipulation", tuple(fields))
+
+
+def with_overrides(layout: Layout, overrides: Mapping[str, Mapping[str, Any]], aliases: Mapping[str, str] | None = None) -> Layout:
+    """The layout with ranges and resolutions replaced where ``overrides`` says.
+
+    Keys are a quantity (``joints``, ``position``, ``orientation``: every field of that kind), a
+    field name, or an alias of one (a joint's own name for its field jK); a field's own entry wins
+    over its quantity's. Values are ``{"range": [low, high], "resolution": r}``, either key optional.
+    Every problem is reported at once as a RecipeError naming ``layout.override.KEY``.
+    """
+    aliases = dict(aliases or {})
+    quantities = {f.quantity for f in layout.fields if f.quantity}
+    problems: list[str] = []
+    by_field: dict[str, dict[str, Any]] = {}
+    # quantities first, so that a field's own entry, applied after, wins
+    for key in sorted(overrides, key=lambda k: k not in quantities):
+        if key in quantities:
+            names = [f.name for f in layout.fields if f.quantity == key]
+        elif key in layout.names or key in aliases:
+            names = [key if key in layout.names else aliases[key]]
+        else:
+            known = [*sorted(quantities), *layout.names, *aliases]
+            problems.append(f"layout.override.{key}: no such quantity or field in the layout; expected one of {', '.join(known)}")
+            continue
+        for name in names:
+            by_field.setdefault(name, {}).update({k: v for k, v in overrides[key].items() if v is not None})
+    fields = []
+    for f in layout.fields:
+        change = by_field.get(f.name)
+        if not change:
+            fields.append(f)
+            continue
+        low, high = change.get("range", (f.low, f.high))
+        try:
+            fields.append(replace(f, low=low, high=high, resolution=change.get("resolution", f.resolution)))
+        except EncodingError as exc:
+            key = next((k for k in overrides if f.name in (k, aliases.get(k))), f.quantity or f.name)
+            problems.append(f"layout.override.{key}: {exc}")
+    if problems:
+        raise RecipeError("; ".join(problems))
+    return Layout(layout.name, tuple(fields))
 
 
 PRESETS = {"navigation": navigation_layout, "manipulation": manipulation_layout}

@@ -29,4 +29,17 @@ def run_protocol(case: Case, dataset: Dataset | None) -> tuple[dict, dict[str, n
     if kind is not None and (dataset is None or dataset.kind != kind):
         found = "no dataset" if dataset is None else f"a {dataset.kind} dataset"
         raise DatasetError(f"protocol {case.protocol.name!r} needs a {kind} dataset, got {found}")
+    if dataset is not None and case.layout is not None:
+        case = _resolved(case, dataset)
     return run(case, dataset)
+
+
+def _resolved(case: Case, dataset: Dataset) -> Case:
+    """The case with its layout fitted to the dataset (as the recipe check does when the dataset is
+    there at load time; a case planned before its dataset existed gets it here)."""
+    from sdmtool.recipe_check import resolve_layout
+
+    layout, problems = resolve_layout(case.layout, dataset.outline())
+    if problems:
+        raise DatasetError(problems[0])
+    return case.model_copy(update={"layout": layout})

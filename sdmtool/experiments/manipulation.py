@@ -22,6 +22,7 @@ from sdmtool.experiments.metrics import (
 )
 from sdmtool.experiments.setup import (
     build_codec,
+    joint_fields,
     pick_runs,
     prepared_memory,
     run_index,
@@ -29,8 +30,6 @@ from sdmtool.experiments.setup import (
     vector_bits,
 )
 from sdmtool.recipe import Case
-
-_JOINTS = [f"j{k}" for k in range(1, 7)]
 
 
 def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.ndarray]]:
@@ -134,4 +133,5 @@ def _joints(codec, items: np.ndarray) -> np.ndarray:
 
 
 def _joint_columns(decoded: dict[str, np.ndarray]) -> np.ndarray:
-    return np.stack([np.asarray(decoded[j], dtype=np.float64).reshape(-1) for j in _JOINTS], axis=1)
+    """(n, N) joint angles from decoded items: the fields j1..jN, as many as the layout has."""
+    return np.stack([np.asarray(decoded[j], dtype=np.float64).reshape(-1) for j in joint_fields(decoded)], axis=1)
