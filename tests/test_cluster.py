@@ -170,9 +170,11 @@ def test_unreachable_scheduler_is_a_usage_error_quickly(tmp_path, data_dir):
 
 
 # The arm cases ask for a field the manipulation records do not carry: they fail on the worker.
-_GRIP = ", ".join([f'{{{{ name = "j{k}", dtype = "float64", role = "address" }}}}' for k in range(1, 7)]
-                  + ['{{ name = "i", dtype = "int32" }}', '{{ name = "grip", dtype = "float64" }}'])
-FAILING_ARM = RECIPE.replace('layout = {{ preset = "manipulation" }}', f"layout = {{{{ fields = [{_GRIP}] }}}}")
+# j1 declared within +-1 degree: the recipe check (manifests only) passes it, encoding the joints fails
+_NARROW = ", ".join(['{{ name = "j1", dtype = "float64", range = [-1, 1], role = "address" }}']
+                    + [f'{{{{ name = "j{k}", dtype = "float64", role = "address" }}}}' for k in range(2, 7)]
+                    + ['{{ name = "i", dtype = "int32" }}'])
+FAILING_ARM = RECIPE.replace('layout = {{ preset = "manipulation" }}', f"layout = {{{{ fields = [{_NARROW}] }}}}")
 
 
 def test_cli_failing_case_is_recorded_and_the_rest_finish(tmp_path, data_dir, scheduler_address):
@@ -181,9 +183,9 @@ def test_cli_failing_case_is_recorded_and_the_rest_finish(tmp_path, data_dir, sc
                                        "-q", "--scheduler", scheduler_address])
     assert result.exit_code == 1, result.output
     assert "2 ran, 0 already done, 2 failed" in result.output
-    assert "failed: arm_encoding=nbc: records lack field(s) grip" in result.output
+    assert "failed: arm_encoding=nbc: field 'j1' must lie in [-1.0, 1.0]" in result.output
     failed = json.loads((tmp_path / "r" / "mini" / "arm_encoding=nbc.json").read_text())
-    assert failed["status"] == "failed" and "grip" in failed["error"]
+    assert failed["status"] == "failed" and "'j1' must lie in" in failed["error"]
     assert json.loads((tmp_path / "r" / "mini" / "nav_encoding=nbc.json").read_text())["status"] == "ok"
 
 

@@ -19,7 +19,6 @@ from sdmtool.experiments.metrics import step_back_positions  # noqa: E402
 from sdmtool.recipe import PAPER_MODE  # noqa: E402
 from sdmtool.results import CaseResult, atomic_write_bytes  # noqa: E402
 
-JOINT_NAMES = ["Shoulder Rotation", "Shoulder Pivot", "Elbow", "Arm Rotation", "Hand Pivot", "Hand Rotation"]
 _PDF_METADATA = {"CreationDate": None, "ModDate": None, "Producer": None}
 _PNG_METADATA = {"Software": None}
 
@@ -29,12 +28,14 @@ def _mode(result: CaseResult) -> str:
     return f"{PAPER_MODE.get(name, name)}, {result.record['case']['memory']['copies']} cop."
 
 
-def plot_joints(ax, learnt: np.ndarray, recalled: np.ndarray, predicted: np.ndarray, title: str) -> None:
-    """Fig. 4 style: the six learnt joint angles over the trajectory (lines), and the joints the
-    closed loop recalled (dots), each drawn at the sequence index it predicted."""
+def plot_joints(ax, learnt: np.ndarray, recalled: np.ndarray, predicted: np.ndarray, title: str, names: list[str] | None = None) -> None:
+    """Fig. 4 style: the learnt joint angles over the trajectory (lines, labelled with the dataset's
+    joint names), and the joints the closed loop recalled (dots), each drawn at the sequence index it predicted."""
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    names = list(names or ())
     for k in range(learnt.shape[1]):
-        ax.plot(learnt[:, k], color=colours[k % len(colours)], lw=1.2, label=JOINT_NAMES[k])
+        label = names[k] if k < len(names) else f"j{k + 1}"
+        ax.plot(learnt[:, k], color=colours[k % len(colours)], lw=1.2, label=label)
         if len(recalled):
             shown = np.clip(recalled[:, k], -300, 300)  # read-outs of mixed bit patterns can be wild
             ax.plot(predicted, shown, color=colours[k % len(colours)], lw=0, marker=".", ms=2.5)
@@ -123,9 +124,10 @@ def write_figures(results: list[CaseResult], out_dir: Path) -> list[Path]:
         for ax, r in zip(axes, manipulation, strict=False):
             a = r.arrays()
             run = next((k.split("/", 1)[1] for k in sorted(a) if k.startswith("recalled_joints/")), None)
-            recalled = a[f"recalled_joints/{run}"] if run else np.zeros((0, 6))
+            recalled = a[f"recalled_joints/{run}"] if run else np.zeros((0, a["learnt_joints"].shape[1]))
             predicted = a[f"predicted_index/{run}"] if run else np.zeros(0)
-            plot_joints(ax, a["learnt_joints"], recalled, predicted, f"{_mode(r)}: learnt (lines), recalled (dots)")
+            names = (r.record["case"].get("layout") or {}).get("joints")  # the dataset's, filled in by the recipe check
+            plot_joints(ax, a["learnt_joints"], recalled, predicted, f"{_mode(r)}: learnt (lines), recalled (dots)", names)
         axes[0].legend(fontsize=7, loc="best")
         written += save_figure(fig, out_dir / "manipulation_joints")
 
