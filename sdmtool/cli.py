@@ -110,32 +110,55 @@ def report(results: tuple[str, ...], out_dir: str, formats: str, no_plots: bool)
 @main.command()
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=str))
 @click.option("--typestore", default=None, help="Typestore for recordings without type definitions (e.g. ros2_humble, ros1_noetic).")
-def info(paths: tuple[str, ...], typestore: str | None) -> None:
+@click.option("--scan", is_flag=True, help="Count every message in a full pass instead of reading the recording's index.")
+def info(paths: tuple[str, ...], typestore: str | None, scan: bool) -> None:
     """Topics of recordings (.bag, .mcap, .db3, rosbag2 folder) or the content of dataset folders."""
     from pathlib import Path
 
     from sdmtool.dataset.store import MANIFEST, load_dataset
-    from sdmtool.sources import open_recording
+    from sdmtool.sources import ServicesOnly, open_recording
+    from sdmtool.sources.index import read_index
+    from sdmtool.sources.peek import PEEKS
+    from sdmtool.sources.read import resolve_typestore
 
+    if typestore is not None:
+        resolve_typestore(typestore, "ros1")  # a bad name is refused even where the index needs no typestore
     for text in paths:
         path = Path(text)
         if path.is_dir() and (path / MANIFEST).is_file():
             ds = load_dataset(path)
             # load_dataset verified the manifest's hash against the arrays: no second pass over them
             click.echo(f"{path}: {ds.kind} dataset, {len(ds.sequences)} sequence(s), {ds.n_frames} frames, sha256 {ds.manifest['content_sha256']}")
+            outline = ds.outline()
+            if ds.kind == "manipulation":
+                pose = "tool pose x, y, z m, roll, pitch, yaw deg" if outline.has_pose else "no tool pose (joints only)"
+                click.echo(f"  joints (deg): {', '.join(outline.joint_names)}; {pose}")
             for seq in ds.sequences:
                 shapes = ", ".join(f"{n} {a.dtype}{list(a.shape)}" for n, a in seq.fields.items())
                 click.echo(f"  {seq.label}: {len(seq)} frames: {shapes}")
             for src in ds.manifest.get("sources", []):
                 click.echo(f"  source {src['path']} ({src['bytes']} bytes) sha256 {src['sha256']}")
             continue
-        with open_recording(path, typestore=typestore) as rec:
-            summaries = rec.summaries()
-            click.echo(f"{path}: {rec.kind} recording, {len(summaries)} topic(s)")
-            width = max((len(s.name) for s in summaries), default=5)
-            click.echo(f"  {'topic':<{width}}  {'type':<32} {'count':>7} {'rate Hz':>8} {'duration s':>10}")
-            for s in summaries:
-                click.echo(f"  {s.name:<{width}}  {s.msgtype:<32} {s.count:>7} {s.rate_hz:>8.2f} {s.duration_s:>10.3f}")
+        try:
+            indexed = None if scan else read_index(path)
+            if indexed is not None:
+                kind, summaries, details, source = indexed.kind, indexed.topics, indexed.details, "from the index"
+            else:
+                with open_recording(path, typestore=typestore) as rec:
+                    kind, summaries = rec.kind, rec.summaries()
+                    details = rec.first_message_details(s.name for s in summaries if s.msgtype in PEEKS and s.count)
+                source = "full pass" if scan else "full pass: the recording has no index"
+        except ServicesOnly as only:
+            click.echo(f"{path}: ros2 recording with services only, no topics; {len(only.services)} service(s):")
+            for s in only.services:
+                click.echo(f"  {s.service} ({s.service_type}): {s.count} event(s)")
+            continue
+        click.echo(f"{path}: {kind} recording, {len(summaries)} topic(s) ({source})")
+        width = max((len(s.name) for s in summaries), default=5)
+        types = max((len(s.msgtype) for s in summaries), default=4)
+        click.echo(f"  {'topic':<{width}}  {'type':<{types}}  {'count':>7} {'rate Hz':>8} {'duration s':>10}  first message")
+        for s in summaries:
+            click.echo(f"  {s.name:<{width}}  {s.msgtype:<{types}}  {s.count:>7} {s.rate_hz:>8.2f} {s.duration_s:>10.3f}  {details.get(s.name, '')}".rstrip())
 
 
 @main.command()

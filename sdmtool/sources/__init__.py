@@ -1,5 +1,12 @@
 """Recordings in, numpy out: the only package that imports rosbags, mcap and cv2 decoding."""
 
-from sdmtool.sources.read import Message, Recording, TopicSummary, open_recording, source_sha256
+from sdmtool.sources.read import (
+    Message,
+    Recording,
+    ServicesOnly,
+    TopicSummary,
+    open_recording,
+    source_sha256,
+)
 
-__all__ = ["Message", "Recording", "TopicSummary", "open_recording", "source_sha256"]
+__all__ = ["Message", "Recording", "ServicesOnly", "TopicSummary", "open_recording", "source_sha256"]

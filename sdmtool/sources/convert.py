@@ -241,3 +241,4 @@ def motion_from_poses(t_ns: np.ndarray, pose: np.ndarray) -> np.ndarray:
         codes[k] = motion_label(vx[k], wz[k]) if dt[k] > 0 else ord("U")
     codes[-1] = codes[-2]
     return codes
+

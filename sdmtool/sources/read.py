@@ -20,6 +20,7 @@ from rosbags.interfaces import MessageDefinitionFormat
 from rosbags.typesys import Stores, get_typestore
 
 from sdmtool.errors import RecordingError, UsageError
+from sdmtool.sources.peek import message_detail
 
 TYPESTORE_NAMES = tuple(s.value for s in Stores if s is not Stores.EMPTY)
 DEFAULT_TYPESTORE = {"ros1": "ros1_noetic", "ros2": "ros2_humble"}
@@ -146,9 +147,19 @@ class Recording:
             raise self._failure(what, topic, err) from None
 
     def __enter__(self) -> Recording:
-        with self._boundary("open the recording"):
-            reader = AnyReader([self.path], default_typestore=self._default_typestore)
-            reader.open()
+        try:
+            with self._boundary("open the recording"):
+                reader = AnyReader([self.path], default_typestore=self._default_typestore)
+                reader.open()
+        except RecordingError as err:
+            # rosbags cannot parse the service definitions rosbag2 stores for service channels
+            channels = channel_list(self.path) if self.kind == "ros2" else []
+            services = [c for c in channels if c.is_service_event]
+            if services and len(services) == len(channels):
+                raise ServicesOnly(self.path, services) from None
+            if services:
+                raise RecordingError(f"{err} (its service channel(s) {', '.join(s.topic for s in services)} carry definitions rosbags cannot read)") from None
+            raise
         self.has_type_definitions = any(
             c.msgdef.format != MessageDefinitionFormat.NONE for c in reader.connections
         )
@@ -189,8 +200,20 @@ class Recording:
         listing = ", ".join(f"{t} ({m})" for t, m in sorted(types.items())) or "none"
         raise RecordingError(f"{self.path}: topic {name!r} is missing; topics there: {listing}")
 
+    def first_message_details(self, topics: Iterable[str]) -> dict[str, str]:
+        """Topic -> what its first message says (image size and encoding, joint names; see
+        `peek.message_detail`); only the first message of each topic is read, none is decoded."""
+        wanted, details = set(topics), {}
+        for conn in self.reader.connections:
+            if conn.topic in wanted and conn.topic not in details:
+                with self._boundary("read the messages", conn.topic):
+                    first = next(iter(self.reader.messages([conn])), None)
+                if first is not None:
+                    details[conn.topic] = message_detail(first[2], conn.msgtype, self.kind)
+        return details
+
     def summaries(self) -> list[TopicSummary]:
-        """Every topic with type, count, first and last log time (reads the records, decodes none)."""
+        """Every topic with type, count, first and last log time by a full pass (reads the records, decodes none)."""
         spans: dict[str, list[int]] = {}
         with self._boundary("read the messages"):
             for conn, t, _raw in self.reader.messages():
@@ -239,6 +262,49 @@ class Recording:
             counters[conn.topic] = index + 1
             yield Message(conn.topic, conn.msgtype, index, int(log_time), _stamp_ns(msg), msg)
 
+
+
+class Channel(NamedTuple):
+    """A channel as the container lists it; rosbag2 records a service as `<service>/_service_event`."""
+
+    topic: str
+    msgtype: str
+    count: int
+
+    @property
+    def is_service_event(self) -> bool:
+        return self.topic.endswith(SERVICE_EVENT_SUFFIX) or ("/srv/" in self.msgtype and self.msgtype.endswith("_Event"))
+
+    @property
+    def service(self) -> str:
+        return self.topic.removesuffix(SERVICE_EVENT_SUFFIX)
+
+    @property
+    def service_type(self) -> str:
+        return self.msgtype.removesuffix("_Event")
+
+
+SERVICE_EVENT_SUFFIX = "/_service_event"
+
+
+class ServicesOnly(RecordingError):
+    """A recording whose every channel records a service: there is no topic to read."""
+
+    def __init__(self, path: Path, services: list[Channel]) -> None:
+        self.path, self.services = path, services
+        names = ", ".join(f"{s.service} ({s.service_type})" for s in services)
+        super().__init__(f"{path}: holds services only, no topics ({len(services)} service(s): {names}); expected a recording with topics")
+
+
+def channel_list(path: Path) -> list[Channel]:
+    """(topic, type, count) of every channel of a ROS 2 recording, read without parsing any type definition."""
+    from rosbags.rosbag2 import Reader as Reader2
+
+    try:
+        with Reader2(path) as bag:
+            return [Channel(c.topic, c.msgtype, c.msgcount) for c in bag.connections]
+    except Exception:  # noqa: BLE001 - unreadable here too: the caller keeps its own error
+        return []
 
 
 def open_recording(path: Path | str, *, typestore: str | None = None) -> Recording:
