@@ -4,9 +4,8 @@ datum = item k + 1" (the paper's protocol) and read the next index back from eac
 import numpy as np
 import pytest
 
+from sdmtool import memory
 from sdmtool.encoding import ENCODINGS, make_codec, manipulation_layout, navigation_layout
-
-memory = pytest.importorskip("sdmtool.memory")
 
 N_ITEMS = 6
 
@@ -45,6 +44,7 @@ def memory_for(codec, storage):
         item_width=codec.width,
         address_selection=codec.address_selection,
         radius=2.0 if numbers else 20,
+        spread=1.0 if numbers else 4,  # copies within the radius of their datum
         copies=2,
         placement="reallocation",
         seed=11,
