@@ -33,21 +33,26 @@ bench: venv
 REC := datasets/recordings
 NAV := $(REC)/navigation
 ARM := $(REC)/manipulation
-RECIPES := table4 navigation manipulation encodings radius theory
+PANDA := $(REC)/panda
+PANDA_JOINTS := panda_joint1,panda_joint2,panda_joint3,panda_joint4,panda_joint5,panda_joint6,panda_joint7
+RECIPES := table4 navigation manipulation encodings radius theory panda
 
 reproduce: venv
 	@cd $(REC) && sha256sum --check --quiet ../recordings.sha256 2>/dev/null || { \
 	  echo "reference recordings missing or changed: regenerating"; cd $(CURDIR) && \
 	  $(SDM) simulate navigation --out $(NAV) --seed 0 --force >/dev/null && \
-	  $(SDM) simulate manipulation --out $(ARM) --seed 0 --force >/dev/null; }
+	  $(SDM) simulate manipulation --out $(ARM) --seed 0 --force >/dev/null && \
+	  $(SDM) simulate manipulation --arm panda --out $(PANDA) --seed 0 --force >/dev/null; }
 	$(SDM) ingest $(NAV)/lizard_learn $(NAV)/lizard_test?.bag $(NAV)/lizard_other.mcap --kind navigation \
 	  --image-topic /camera/image_raw/compressed --out datasets/lizard --force
 	$(SDM) ingest $(ARM)/pa10_learn $(ARM)/pa10_noisy.bag $(ARM)/pa10_starts_near.mcap $(ARM)/pa10_starts_far.bag \
 	  --kind manipulation --out datasets/pa10 --force
+	$(SDM) ingest $(PANDA)/panda_learn $(PANDA)/panda_noisy.bag $(PANDA)/panda_starts_near.bag $(PANDA)/panda_starts_far \
+	  --kind manipulation --joints $(PANDA_JOINTS) --out datasets/panda --force
 	rm -rf results reports/*/
 	for r in $(RECIPES); do $(SDM) run recipes/$$r.toml --out results --quiet || exit 1; done
 	$(SDM) report results/table4 --out reports --format md,csv,tex
-	for r in navigation manipulation encodings radius theory; do \
+	for r in navigation manipulation encodings radius theory panda; do \
 	  $(SDM) report results/$$r --out reports/$$r --format md,csv || exit 1; done
 
 # A deliberate upgrade (datasets/README.md): resolve the newest versions pyproject.toml allows in a

@@ -204,9 +204,15 @@ def ingest(paths, kind, out, labels, image_topic, joint_topic, joints, pose_topi
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Folder for the recordings, e.g. datasets/recordings/navigation.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of every random choice (same seed, same bytes).")
 @click.option("--force", is_flag=True, help="Replace recordings already in the folder.")
-def simulate(domain, out, seed, force) -> None:
-    """Write the reference recordings of DOMAIN (Lizard arena or PA10-6C arm) as MCAP and bag files."""
+@click.option("--arm", type=click.Choice(["pa10", "panda"]), default=None,
+              help="manipulation: the PA10-6C with its tool pose (default) or a Franka Panda demonstration, joint states only.")
+def simulate(domain, out, seed, force, arm) -> None:
+    """Write the reference recordings of DOMAIN (Lizard arena, PA10-6C or Panda arm) as MCAP and bag files."""
+    from sdmtool.errors import UsageError
     from sdmtool.sim.recordings import SIMULATORS
 
-    for path in SIMULATORS[domain](out, seed, overwrite=force):
+    if arm is not None and domain != "manipulation":
+        raise UsageError(f"--arm applies to the manipulation domain; got domain {domain!r}")
+    options = {"arm": arm} if arm else {}
+    for path in SIMULATORS[domain](out, seed, overwrite=force, **options):
         click.echo(str(path))

@@ -42,7 +42,7 @@ REGENERATE = (
     "import sys; from pathlib import Path; "
     "from sdmtool.sim.recordings import simulate_manipulation, simulate_navigation; "
     "out = Path(sys.argv[1]); simulate_navigation(out / 'navigation', 0); "
-    "simulate_manipulation(out / 'manipulation', 0)"
+    "simulate_manipulation(out / 'manipulation', 0); simulate_manipulation(out / 'panda', 0, arm='panda')"
 )
 
 
@@ -69,7 +69,7 @@ def without_avx512_env() -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def regenerated(tmp_path_factory) -> dict[str, Path]:
-    """Both domains written with the shipped seed (0) by two subprocesses running side by side:
+    """Both domains (and the Panda) written with the shipped seed (0) by two subprocesses running side by side:
     "default" with this CPU's own kernels, "no_avx512" with the AVX-512 ones switched off (the
     variables must be set before numpy is imported, hence the subprocesses). On a CPU without
     AVX-512 there is nothing to switch off and one run stands for both."""

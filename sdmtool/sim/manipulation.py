@@ -52,7 +52,7 @@ WAYPOINTS_DEG = np.array([
 ])
 
 
-def _catmull_rom(points: np.ndarray, u: np.ndarray) -> np.ndarray:
+def catmull_rom(points: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Points on the uniform Catmull-Rom spline through `points` (k, d) at u in [0, 1]."""
     k = len(points)
     padded = np.vstack([2 * points[0] - points[1], points, 2 * points[-1] - points[-2]])
@@ -69,7 +69,7 @@ def trajectory_deg(u: np.ndarray) -> np.ndarray:
     u = np.asarray(u, dtype=np.float64)
     # Progress along the path: speed 1 - 0.5 cos(2 pi u) > 0, slower at the ends, never stopping.
     progress = u - 0.5 * libm.sin(2 * np.pi * u) / (2 * np.pi)
-    return _catmull_rom(WAYPOINTS_DEG, progress)
+    return catmull_rom(WAYPOINTS_DEG, progress)
 
 
 def sample_times_ns(rng: np.random.Generator, n: int = N_SAMPLES) -> np.ndarray:
@@ -84,7 +84,7 @@ class ArmRun:
 
     name: str
     times_ns: np.ndarray  # (n,) int64
-    joints_deg: np.ndarray  # (n, 6)
+    joints_deg: np.ndarray  # (n, joints)
 
 
 def _logged(rng: np.random.Generator, noise_deg: float) -> tuple[np.ndarray, np.ndarray]:

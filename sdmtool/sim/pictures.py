@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import cv2
@@ -69,20 +69,24 @@ def contact_sheet(images: np.ndarray, path: Path, *, columns: int = 11, scale: f
     return _write_atomically(path, _imwrite(path, cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)))
 
 
-def joint_plot(joints_deg: np.ndarray, path: Path, *, title: str = "") -> Path:
-    """Fig.-4-style joint angles over the samples, beside a side view of the arm along the motion."""
+def joint_plot(joints_deg: np.ndarray, path: Path, *, title: str = "", labels: Sequence[str] = FIG4_LABELS,
+               positions: Callable[[np.ndarray], np.ndarray] = joint_positions, ylim: tuple[float, float] = (-110, 210)) -> Path:
+    """Fig.-4-style joint angles over the samples, beside a side view of the arm along the motion.
+
+    `labels` name the joints (default: the PA10's Fig. 4 names) and `positions` gives the arm's
+    frame positions (n, frames, 3) for the side view (default: the PA10's kinematics)."""
     fig, (ax, side) = plt.subplots(1, 2, figsize=(11, 4.2), gridspec_kw={"width_ratios": [1.5, 1]})
-    for j, label in enumerate(FIG4_LABELS):
+    for j, label in enumerate(labels):
         ax.plot(np.arange(len(joints_deg)), joints_deg[:, j], label=label, linewidth=1.4)
     ax.set_xlabel("Progress [samples]")
     ax.set_ylabel("Angle [deg]")
-    ax.set_ylim(-110, 210)
+    ax.set_ylim(*ylim)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
     ax.set_title(title or "PA10-6C trajectory (cf. paper Fig. 4)", fontsize=10)
 
-    # Side view in the arm's own vertical plane (turned with the shoulder rotation j1).
-    links = joint_positions(joints_deg)
+    # Side view in the arm's own vertical plane (turned with the first joint, about the vertical).
+    links = positions(joints_deg)
     q1 = np.radians(joints_deg[:, 0])[:, None]
     reach = links[:, :, 0] * libm.cos(q1) + links[:, :, 1] * libm.sin(q1)
     for k in np.linspace(0, len(joints_deg) - 1, 8).astype(int):

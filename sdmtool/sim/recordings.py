@@ -11,6 +11,12 @@ Manipulation (`simulate_manipulation`), in OUT:
     pa10_starts_near.mcap  plain MCAP: start positions a few degrees off the trajectory
     pa10_starts_far.bag    ROS 1 bag: start positions far from it
     trajectory.png
+Manipulation with `arm="panda"` (`simulate_manipulation(..., arm="panda")`), in OUT, joint states only:
+    panda_learn/           rosbag2, MCAP storage: the pick-and-place demonstration, 320 samples at 20 Hz
+    panda_noisy.bag        ROS 1 bag: the same motion repeated with encoder noise
+    panda_starts_near.bag  ROS 1 bag: start positions a few degrees off the demonstration
+    panda_starts_far/      rosbag2, MCAP storage: start positions far from it
+    panda_trajectory.png
 
 Everything is computed before the first file is written, each file is written atomically, and an
 existing file is refused unless `overwrite=True`. The same seed gives byte-identical files.
@@ -22,7 +28,7 @@ import os
 from pathlib import Path
 
 from sdmtool.errors import RecordingError
-from sdmtool.sim import manipulation, navigation, pictures
+from sdmtool.sim import manipulation, navigation, panda, panda_demo, pictures
 from sdmtool.sim.camera import Camera
 from sdmtool.sources.write import write_recording
 
@@ -41,6 +47,15 @@ MANIPULATION_FILES: dict[str, tuple[str, str]] = {
     "starts_far": ("pa10_starts_far.bag", "rosbag1"),
 }
 MANIPULATION_PICTURES = ("trajectory.png",)
+
+PANDA_FILES: dict[str, tuple[str, str]] = {
+    "learn": ("panda_learn", "rosbag2"),
+    "noisy": ("panda_noisy.bag", "rosbag1"),
+    "starts_near": ("panda_starts_near.bag", "rosbag1"),
+    "starts_far": ("panda_starts_far", "rosbag2"),
+}
+PANDA_PICTURES = ("panda_trajectory.png",)
+ARMS = ("pa10", "panda")
 
 
 def _refuse_existing(out: Path, names: list[str], overwrite: bool) -> None:
@@ -97,22 +112,33 @@ def simulate_navigation(out: Path | str, seed: int = 0, *, overwrite: bool = Fal
     return written
 
 
-def simulate_manipulation(out: Path | str, seed: int = 0, *, overwrite: bool = False) -> list[Path]:
-    """Simulate the PA10-6C runs and write them (and the joint-angle plot) into `out`."""
+def simulate_manipulation(out: Path | str, seed: int = 0, *, overwrite: bool = False, arm: str = "pa10") -> list[Path]:
+    """Simulate the runs of `arm` ("pa10": TASER's PA10-6C with its tool pose; "panda": a Franka
+    Panda demonstration, joint states only) and write them and a joint-angle plot into `out`."""
     _check_seed(seed)
+    if arm not in ARMS:
+        raise RecordingError(f"arm {arm!r} is not simulated; expected one of {', '.join(ARMS)}")
     out = Path(out)
-    names = [f for f, _ in MANIPULATION_FILES.values()] + list(MANIPULATION_PICTURES)
+    files, pictures_ = (MANIPULATION_FILES, MANIPULATION_PICTURES) if arm == "pa10" else (PANDA_FILES, PANDA_PICTURES)
+    names = [f for f, _ in files.values()] + list(pictures_)
     _prepare_out(out)
     _refuse_existing(out, names, overwrite)
-    runs = manipulation.simulate_arm_runs(seed)
+    if arm == "pa10":
+        runs, to_messages = manipulation.simulate_arm_runs(seed), manipulation.arm_messages
+    else:
+        runs, to_messages = panda_demo.simulate_panda_runs(seed), panda_demo.panda_messages
     written = []
     for run in runs:
-        name, fmt = MANIPULATION_FILES[run.name]
-        written.append(write_recording(out / name, manipulation.arm_messages(run), fmt=fmt,
-                                       overwrite=overwrite))
+        name, fmt = files[run.name]
+        written.append(write_recording(out / name, to_messages(run), fmt=fmt, overwrite=overwrite))
     learn = next(run for run in runs if run.name == "learn")
-    written.append(pictures.joint_plot(learn.joints_deg, out / MANIPULATION_PICTURES[0],
-                                       title=f"PA10-6C grasp trajectory, 256 samples (seed {seed})"))
+    if arm == "pa10":
+        written.append(pictures.joint_plot(learn.joints_deg, out / pictures_[0],
+                                           title=f"PA10-6C grasp trajectory, 256 samples (seed {seed})"))
+    else:
+        written.append(pictures.joint_plot(
+            learn.joints_deg, out / pictures_[0], labels=panda.JOINT_NAMES, positions=panda.joint_positions, ylim=(-150, 150),
+            title=f"Franka Panda pick-and-place demonstration, {len(learn.joints_deg)} samples at 20 Hz (seed {seed})"))
     return written
 
 
