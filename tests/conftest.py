@@ -23,3 +23,19 @@ def write_recipe_file(folder: Path, text: str, name: str = "recipe.toml") -> Pat
     path = folder / name
     path.write_text(text)
     return path
+
+
+@pytest.fixture
+def joint_legends(monkeypatch) -> list[list[str]]:
+    """The legend labels of every Fig. 4 joint plot the report draws while the test runs."""
+    from sdmtool.report import plots
+
+    legends: list[list[str]] = []
+    draw = plots.plot_joints
+
+    def plot_joints(ax, *args, **kwargs):
+        draw(ax, *args, **kwargs)
+        legends.append([line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")])
+
+    monkeypatch.setattr(plots, "plot_joints", plot_joints)
+    return legends

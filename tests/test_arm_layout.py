@@ -109,7 +109,7 @@ def test_ranges_and_resolutions_are_overridable_by_quantity_field_or_joint_name(
     assert (codec.layout.field("j7").low, codec.layout.field("j7").resolution) == (-100.0, 0.25)
 
 
-def test_joints_only_run_report_and_joint_names_in_the_figure(tmp_path, arm7, monkeypatch):
+def test_joints_only_run_report_and_joint_names_in_the_figure(tmp_path, arm7, joint_legends):
     recipe = tmp_path / "arm7.toml"
     recipe.write_text(f"""
 name = "arm7"
@@ -136,20 +136,10 @@ starts = ["start-near"]
     assert r.arrays()["learnt_joints"].shape == (40, 7) and r.metrics["vector_bits"] == 7 * 1020 + 64
     assert r.metrics["starts"] == 40 and r.metrics["errors"] == 0
     assert r.record["case"]["layout"]["joints"] == ARM7
-    from sdmtool.report import plots
-
-    legends = []
-    draw = plots.plot_joints
-
-    def plot_joints(ax, *args, **kwargs):
-        draw(ax, *args, **kwargs)
-        legends.append([line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")])
-
-    monkeypatch.setattr(plots, "plot_joints", plot_joints)
     result = runner.invoke(main, ["report", str(tmp_path / "results" / "arm7"), "--out", str(tmp_path / "report")])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "report" / "manipulation_joints.png").exists() and (tmp_path / "report" / "manipulation_convergence.png").exists()
-    assert legends == [ARM7]  # the dataset's joint names, not the PA10's
+    assert joint_legends == [ARM7]  # the dataset's joint names, not the PA10's
 
 
 def test_dry_run_shows_the_layout_its_ranges_and_bits(tmp_path, arm7):

@@ -16,7 +16,7 @@ RUN_LABELS = {"learn": "panda_learn", "noisy": "panda_noisy", "starts_near": "pa
 
 
 @pytest.mark.parametrize(("fmt", "suffix"), [("rosbag1", ".bag"), ("rosbag2", "")])
-def test_panda_demonstration_ingest_run_report(tmp_path, fmt, suffix, monkeypatch):
+def test_panda_demonstration_ingest_run_report(tmp_path, fmt, suffix, joint_legends):
     paths = []
     for run in panda_demo.simulate_panda_runs(0):
         paths.append(write_recording(tmp_path / f"{RUN_LABELS[run.name]}{suffix}", panda_demo.panda_messages(run), fmt=fmt))
@@ -42,16 +42,6 @@ def test_panda_demonstration_ingest_run_report(tmp_path, fmt, suffix, monkeypatc
     assert one["case"]["layout"]["joints"] == list(panda.JOINT_NAMES) and one["case"]["layout"]["pose"] is False
     assert one["metrics"]["items_learnt"] == 320 and one["metrics"]["starts"] == 16
 
-    from sdmtool.report import plots
-
-    legends = []
-    draw = plots.plot_joints
-
-    def plot_joints(ax, *args, **kwargs):
-        draw(ax, *args, **kwargs)
-        legends.append([line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")])
-
-    monkeypatch.setattr(plots, "plot_joints", plot_joints)
     report = tmp_path / "reports" / "panda"
     result = runner.invoke(main, ["report", str(tmp_path / "results" / "panda"), "--out", str(report)])
     assert result.exit_code == 0, result.output
@@ -59,4 +49,4 @@ def test_panda_demonstration_ingest_run_report(tmp_path, fmt, suffix, monkeypatc
     assert table.count("| manipulation |") == 3
     for figure in ("manipulation_joints", "manipulation_convergence", "manipulation_distances"):
         assert (report / f"{figure}.png").is_file()
-    assert legends and all(labels == list(panda.JOINT_NAMES) for labels in legends)
+    assert joint_legends and all(labels == list(panda.JOINT_NAMES) for labels in joint_legends)

@@ -19,6 +19,7 @@ positions in radians) and the tool flange pose from the forward kinematics as `P
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,19 +104,31 @@ def simulate_arm_runs(seed: int) -> list[ArmRun]:
 
     picks = np.linspace(0, N_SAMPLES - 1, N_STARTS + 2)[1:-1].astype(int)
     near = learn[picks] + rng.normal(0.0, NEAR_OFFSET_DEG, size=(N_STARTS, 6))
-    far = []
-    while len(far) < N_STARTS:  # rejection sampling: far from every trajectory point
-        cand = rng.uniform(-150.0, 220.0, size=6)
-        if np.min(np.max(np.abs(learn - cand), axis=1)) > FAR_MIN_DEG:
-            far.append(cand)
-    starts_rel = np.arange(N_STARTS, dtype=np.int64) * START_PERIOD_NS
+    far = far_starts(rng, learn, -150.0, 220.0)
+    return dated_runs([("learn", learn_rel, learn), ("noisy", noisy_rel, noisy), ("starts_near", None, near),
+                       ("starts_far", None, far)], EPOCH_NS, check_limits, "simulated")
 
-    runs = [ArmRun("learn", learn_rel, learn), ArmRun("noisy", noisy_rel, noisy),
-            ArmRun("starts_near", starts_rel, near), ArmRun("starts_far", starts_rel, np.array(far))]
+
+def far_starts(rng: np.random.Generator, trajectory: np.ndarray, low, high) -> np.ndarray:
+    """N_STARTS positions drawn uniformly in [low, high] (per joint), each more than FAR_MIN_DEG
+    from every trajectory point on some joint (rejection sampling)."""
+    far = []
+    while len(far) < N_STARTS:
+        cand = rng.uniform(low, high, size=trajectory.shape[1])
+        if np.min(np.max(np.abs(trajectory - cand), axis=1)) > FAR_MIN_DEG:
+            far.append(cand)
+    return np.array(far)
+
+
+def dated_runs(runs: list[tuple[str, np.ndarray | None, np.ndarray]], epoch_ns: int,
+               check: Callable[..., None], what: str) -> list[ArmRun]:
+    """(name, relative log times or None for one start a second, joint angles) -> ArmRuns, each
+    checked against the arm's limits, at `epoch_ns` plus RUN_GAP_NS per run before it."""
     out = []
-    for index, run in enumerate(runs):
-        check_limits(run.joints_deg, what=f"simulated {run.name} joint angles")
-        out.append(ArmRun(run.name, EPOCH_NS + index * RUN_GAP_NS + run.times_ns, run.joints_deg))
+    for index, (name, rel, joints) in enumerate(runs):
+        check(joints, what=f"{what} {name} joint angles")
+        rel = np.arange(len(joints), dtype=np.int64) * START_PERIOD_NS if rel is None else rel
+        out.append(ArmRun(name, epoch_ns + index * RUN_GAP_NS + rel, joints))
     return out
 
 

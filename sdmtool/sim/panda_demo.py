@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from sdmtool.sim import scalar_math as libm
-from sdmtool.sim.manipulation import ArmRun, catmull_rom
+from sdmtool.sim.manipulation import N_STARTS, ArmRun, catmull_rom, dated_runs, far_starts
 from sdmtool.sim.panda import (
     FINGER_MAX_M,
     FINGER_NAMES,
@@ -40,12 +40,8 @@ N_SAMPLES = 320
 PERIOD_NS = 50_000_000  # 20 Hz
 JITTER_NS = 3_000_000
 ENCODER_NOISE_DEG = 0.1
-N_STARTS = 8
 NEAR_OFFSET_DEG = 3.0
-FAR_MIN_DEG = 40.0
-START_PERIOD_NS = 1_000_000_000
 EPOCH_NS = 1_709_294_400 * 1_000_000_000  # 2024-03-01 12:00:00 UTC
-RUN_GAP_NS = 300 * 1_000_000_000
 CUBE_FINGER_M = 0.025  # each finger's opening on a 5 cm cube
 
 # Waypoints in degrees, columns panda_joint1..7: ready, above the cube, grasp, lift, carry, place, retreat.
@@ -110,20 +106,9 @@ def simulate_panda_runs(seed: int) -> list[ArmRun]:
 
     picks = np.linspace(0, N_SAMPLES - 1, N_STARTS + 2)[1:-1].astype(int)
     near = np.clip(learn[picks] + rng.normal(0.0, NEAR_OFFSET_DEG, size=(N_STARTS, 7)), Q_MIN_DEG + 1, Q_MAX_DEG - 1)
-    far = []
-    while len(far) < N_STARTS:  # rejection sampling within the limits, far from every trajectory point
-        cand = rng.uniform(Q_MIN_DEG + 5, Q_MAX_DEG - 5)
-        if np.min(np.max(np.abs(learn - cand), axis=1)) > FAR_MIN_DEG:
-            far.append(cand)
-    starts_rel = np.arange(N_STARTS, dtype=np.int64) * START_PERIOD_NS
-
-    runs = [ArmRun("learn", learn_rel, learn), ArmRun("noisy", noisy_rel, noisy),
-            ArmRun("starts_near", starts_rel, near), ArmRun("starts_far", starts_rel, np.array(far))]
-    out = []
-    for index, run in enumerate(runs):
-        check_limits(run.joints_deg, what=f"simulated Panda {run.name} joint angles")
-        out.append(ArmRun(run.name, EPOCH_NS + index * RUN_GAP_NS + run.times_ns, run.joints_deg))
-    return out
+    far = far_starts(rng, learn, Q_MIN_DEG + 5, Q_MAX_DEG - 5)  # within the limits
+    return dated_runs([("learn", learn_rel, learn), ("noisy", noisy_rel, noisy), ("starts_near", None, near),
+                       ("starts_far", None, far)], EPOCH_NS, check_limits, "simulated Panda")
 
 
 def panda_messages(run: ArmRun) -> list[OutMessage]:
