@@ -85,9 +85,9 @@ class LayoutSpec(_Strict):
         if (self.preset is None) == (self.fields is None):
             raise ValueError("give exactly one of 'preset' or 'fields'")
         if self.preset != "manipulation" and (self.joints is not None or self.pose is not None):
-            raise ValueError("layout: 'joints' and 'pose' apply to the manipulation preset only")
+            raise ValueError("'joints' and 'pose' apply to the manipulation preset only")
         if self.joints is not None and (not self.joints or len(set(self.joints)) != len(self.joints)):
-            raise ValueError(f"layout.joints: expected distinct joint names, got {self.joints!r}")
+            raise ValueError(f"'joints' must name distinct joints, got {self.joints!r}")
         return self
 
 
@@ -413,8 +413,10 @@ def _format_errors(exc: pydantic.ValidationError) -> list[str]:
             leaf = dotted.rsplit(".", 1)[-1]
             lines.append(f"{dotted}: unknown key{_did_you_mean(leaf, _known_keys(parent))}")
             continue
-        if errs[0]["type"] == "value_error" and not dotted:
-            lines.append(f"{errs[0]['msg'].removeprefix('Value error, ')}")
+        if errs[0]["type"] == "value_error" and (not dotted or isinstance(found, dict)):
+            # a check over a whole table: its own sentence says what is wrong, not the table's content
+            message = errs[0]["msg"].removeprefix("Value error, ")
+            lines.append(f"{dotted}: {message}" if dotted else message)
             continue
         expected = " or ".join(dict.fromkeys(_expected(e) for e in errs))
         if errs[0]["type"] == "missing":

@@ -291,3 +291,63 @@ def test_recipes_load_without_their_datasets(tmp_path):
     # checked against the dataset once it is there; until then the PA10's six joints stand in
     case = recipe_from_dict(arm_recipe(tmp_path / "not-yet"), path=tmp_path / "r.toml").cases[0]
     assert case.layout.joints is None and build_codec(case).width == 832
+
+
+def test_a_layout_without_joint_fields_cannot_close_the_loop(tmp_path, arm7):
+    lines = run_recipe_error(tmp_path, f"""
+[dataset]
+path = "{arm7}"
+[layout]
+fields = [{{ name = "i", dtype = "int32", role = "address" }}, {{ name = "seq_id", dtype = "int32" }}]
+[encoding]
+name = "nbc"
+[protocol]
+name = "manipulation-closed-loop"
+""")
+    assert lines == ["layout: the manipulation closed loop needs joint fields j1..jN in the item; the layout has none"]
+
+
+def test_a_dataset_folder_that_is_not_readable_is_named(tmp_path):
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "manifest.json").write_text("{not json")
+    lines = run_recipe_error(tmp_path, f"""
+[dataset]
+path = "{broken}"
+[layout]
+preset = "manipulation"
+[encoding]
+name = "nbc"
+[protocol]
+name = "manipulation-closed-loop"
+""")
+    assert len(lines) == 1 and lines[0].startswith(f"dataset.path: {broken / 'manifest.json'}: unreadable")
+
+
+@pytest.mark.parametrize(("layout", "message"), [
+    ('{ preset = "navigation", pose = false }', "layout: 'joints' and 'pose' apply to the manipulation preset only"),
+    ('{ preset = "manipulation", joints = ["a", "a"] }', "layout: 'joints' must name distinct joints, got ['a', 'a']"),
+])
+def test_joints_and_pose_keys_are_checked(tmp_path, layout, message):
+    lines = run_recipe_error(tmp_path, f"""
+layout = {layout}
+[dataset]
+path = "{tmp_path / 'not-yet'}"
+[encoding]
+name = "nbc"
+[protocol]
+name = "manipulation-closed-loop"
+""")
+    assert lines == [message]
+
+
+def test_dataset_whose_joint_names_disagree_with_its_arrays_is_one_line(tmp_path):
+    import json
+
+    folder = saved(manipulation_dataset(), tmp_path / "arm")
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["joint_names"] = ["a", "b"]
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    result = CliRunner().invoke(main, ["info", str(folder)])
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert result.stderr.strip() == f"error: {folder / 'manifest.json'}: field joint_names lists 2 joints; the arrays hold 6"

@@ -178,3 +178,10 @@ def test_services_beside_topics_are_listed_from_the_index_and_named_in_a_full_pa
     assert result.exit_code == 1 and "Traceback" not in result.output
     assert result.stderr.startswith(f"error: {folder}: cannot open the recording")
     assert "its service channel(s) /add_two_ints/_service_event carry definitions rosbags cannot read" in result.stderr
+
+
+def test_a_bad_typestore_is_refused_even_where_the_index_needs_none(tmp_path):
+    path = write_recording(tmp_path, "run", "bag", navigation_streams(n=2))
+    result = CliRunner().invoke(main, ["info", str(path), "--typestore", "ros3"])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert result.stderr.startswith("error: --typestore 'ros3' is unknown; expected one of ")
