@@ -69,8 +69,16 @@ def _timed(call) -> float:
 
 
 def radius_for(width: int, fraction: float = 0.01) -> int:
-    """Largest radius whose Binomial(width, 1/2) CDF stays below ``fraction`` (normal approx.)."""
-    return int(math.floor(width / 2 - 2.326 * math.sqrt(width) / 2))
+    """Largest radius whose Binomial(width, 1/2) CDF stays at or below ``fraction`` (so a random
+    cue activates about that fraction of uniform random hard locations); -1 if none does."""
+    log_total = width * math.log(2)
+    cdf = 0.0
+    for r in range(width + 1):
+        cdf += math.exp(math.lgamma(width + 1) - math.lgamma(r + 1) - math.lgamma(width - r + 1)
+                        - log_total)
+        if cdf > fraction:
+            return r - 1
+    return width
 
 
 def cold_start_ms(numba_cache_dir: str | None = None) -> float:

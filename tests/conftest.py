@@ -16,3 +16,15 @@ def data_dir(tmp_path_factory) -> Path:
     saved(navigation_dataset(), root / "nav")
     saved(manipulation_dataset(), root / "arm")
     return root
+
+
+@pytest.fixture(scope="module", params=("vector", "scalar"))
+def kernel_path(request) -> str:
+    """Runs every test of a module once per kernel path (``sdmtool.memory.kernels.select``), so
+    a machine without a vector popcount still proves the vector path against numpy."""
+    from sdmtool.memory import kernels
+
+    before = kernels.PATH
+    kernels.select(request.param)
+    yield request.param
+    kernels.select(before)

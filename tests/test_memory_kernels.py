@@ -1,11 +1,70 @@
-"""The numba kernels against plain numpy, on random inputs (hypothesis) and edge cases."""
+"""The numba kernels against plain numpy, on random inputs (hypothesis) and edge cases.
+
+Every test here runs under both kernel paths (the ``kernel_path`` fixture in conftest.py).
+"""
+
+import os
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numba import njit
 
+from benchmarks.bench_memory import radius_for
+from sdmtool.errors import UsageError
 from sdmtool.memory import SDM, kernels
+
+pytestmark = pytest.mark.usefixtures("kernel_path")
+
+AVX2_ONLY = frozenset({"popcnt", "avx", "avx2", "bmi2"})
+SAPPHIRE_RAPIDS = AVX2_ONLY | {"avx512f", "avx512bw", "avx512vl", "avx512vpopcntdq"}
+
+
+def test_the_fixture_binds_the_path_it_names(kernel_path):
+    assert kernels.PATH == kernel_path
+    for name, kernel in kernels.KERNELS[kernel_path]._asdict().items():
+        assert getattr(kernels, name) is kernel
+    assert kernels.hamming_scan_many is not kernels.KERNELS[
+        {"vector": "scalar", "scalar": "vector"}[kernel_path]].hamming_scan_many
+
+
+@pytest.mark.parametrize("setting, machine, features, expected", [
+    (None, "x86_64", SAPPHIRE_RAPIDS, "vector"),
+    ("auto", "x86_64", AVX2_ONLY, "scalar"),  # Zen 1 to 3: scalar popcnt is faster
+    ("", "AMD64", SAPPHIRE_RAPIDS, "vector"),
+    ("auto", "aarch64", frozenset({"neon"}), "vector"),
+    ("auto", "riscv64", frozenset(), "scalar"),
+    ("vector", "x86_64", AVX2_ONLY, "vector"),
+    (" Scalar ", "x86_64", SAPPHIRE_RAPIDS, "scalar"),
+])
+def test_path_follows_the_cpu_unless_forced(setting, machine, features, expected):
+    assert kernels.choose_path(setting, machine, features) == expected
+
+
+def test_a_bad_path_setting_names_the_variable_and_the_choices():
+    with pytest.raises(UsageError, match=r"SDMTOOL_KERNELS must be auto, vector or scalar, "
+                                         r"got 'fast'"):
+        kernels.choose_path("fast", "x86_64", SAPPHIRE_RAPIDS)
+
+
+def _fresh_process(setting: str, *args: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, SDMTOOL_KERNELS=setting)
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env)
+
+
+def test_the_variable_picks_the_path_at_import_and_a_bad_one_is_one_cli_error_line():
+    forced = _fresh_process("scalar", "-c", "from sdmtool.memory import kernels; "
+                                            "print(kernels.PATH, kernels.hamming_scan.__name__)")
+    assert forced.stdout.split() == ["scalar", "scalar_hamming_scan"]
+    bad = _fresh_process("bogus", "-c", "from sdmtool.cli import main; main()", "run",
+                         "recipes/theory.toml", "--dry-run")
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines() == [
+        "error: environment variable SDMTOOL_KERNELS must be auto, vector or scalar, got "
+        "'bogus'."]
 
 
 @settings(max_examples=40, deadline=None)
@@ -116,3 +175,73 @@ def test_unrolled_scans_cover_every_word_and_query(width, n, n_q, seed):
         out = np.empty((n_q, n), np.int64)
         scan(addresses, queries, out)
         np.testing.assert_array_equal(out, expected)
+
+
+@pytest.mark.parametrize("n", [1, 2, 63, 64, 65, 130, 257])
+@pytest.mark.parametrize("n_q", [1, 2, 3, 4, 5, 8, 11])
+def test_batched_scans_cover_odd_tiles_and_query_remainders(n, n_q):
+    # n around the tile sizes (odd last tiles, one row left after the row pairs); n_q not a
+    # multiple of 4 (the remainder queries).
+    rng = np.random.default_rng(n * 100 + n_q)
+    addresses = rng.integers(0, 2**64 - 1, (n, 13), dtype=np.uint64, endpoint=True)
+    queries = rng.integers(0, 2**64 - 1, (n_q, 13), dtype=np.uint64, endpoint=True)
+    expected = np.bitwise_count(addresses[None] ^ queries[:, None]).sum(axis=2)
+    for scan in (kernels.hamming_scan_many, kernels.hamming_scan_many_parallel):
+        out = np.full((n_q, n), -1, np.int64)
+        scan(addresses, queries, out)
+        np.testing.assert_array_equal(out, expected)
+
+
+def test_l1_uint8_scan_does_not_overflow_its_int32_partial_sums():
+    # 2**23 + 100 bytes of |255 - 0|: above 2**31 in all, so one int32 sum would wrap.
+    width = (1 << 23) + 100
+    addresses = np.full((2, width), 255, np.uint8)
+    addresses[1, :50] = 0
+    out = np.zeros(2, np.int64)
+    for scan in (kernels.l1_scan_uint8, kernels.l1_scan_uint8_parallel):
+        scan(addresses, np.zeros(width, np.uint8), out)
+        np.testing.assert_array_equal(out, [255 * width, 255 * (width - 50)])
+
+
+@settings(max_examples=25, deadline=None)
+@given(width=st.integers(1, 80), n_rows=st.integers(0, 600), low=st.integers(-128, -1),
+       seed=st.integers(0, 2**32 - 1))
+def test_counter_sums_equal_numpy_for_any_row_count(width, n_rows, low, seed):
+    # Row counts not a multiple of 4 (the remainder rows), above 256 (the int16 flush) and
+    # counters on the lowest bound (-128: 256 of them still fit int16).
+    rng = np.random.default_rng(seed)
+    counters = rng.integers(low, 128, (40, width), dtype=np.int8)
+    counters[0] = low
+    rows = rng.integers(0, 40, n_rows).astype(np.int64)
+    total = np.zeros(width, np.int32)
+    kernels.sum_counter_rows(counters, rows, total)
+    np.testing.assert_array_equal(total, counters[rows].astype(np.int64).sum(axis=0))
+
+
+@settings(max_examples=25, deadline=None)
+@given(width=st.integers(1, 100), bounds=st.tuples(st.integers(-128, -1), st.integers(1, 127)),
+       seed=st.integers(0, 2**32 - 1))
+def test_counter_writes_equal_a_clipped_numpy_step(width, bounds, seed):
+    low, high = bounds
+    rng = np.random.default_rng(seed)
+    counters = rng.integers(low, high + 1, (6, width), dtype=np.int8)
+    counters[0, : width // 2] = low
+    counters[1, : width // 2] = high
+    signs = (rng.integers(0, 2, width) * 2 - 1).astype(np.int8)
+    rows = np.array([0, 1, 3, 3, 5], np.int64)  # row 3 twice: two steps
+    expected = counters.astype(np.int64)
+    for r in rows:
+        expected[r] = np.clip(expected[r] + signs, low, high)
+    kernels.write_counters(counters, rows, signs, low, high)
+    np.testing.assert_array_equal(counters, expected)
+
+
+@pytest.mark.parametrize("width", [1, 64, 1_000, 3_001])
+def test_benchmark_radius_honours_the_activation_fraction(width):
+    # Exact binomial CDF: the radius is the largest one whose CDF stays within the fraction.
+    from itertools import accumulate
+    from math import comb
+    cdf = [c / 2**width for c in accumulate(comb(width, k) for k in range(width + 1))]
+    for fraction in (0.001, 0.01, 0.1, 0.3):
+        r = radius_for(width, fraction)
+        assert r == sum(c <= fraction for c in cdf) - 1, fraction

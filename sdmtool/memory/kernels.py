@@ -1,8 +1,20 @@
-"""Numba kernels: distance scans and row updates over the hard locations.
+"""Numba kernels: distance scans and row updates over the hard locations, in two paths.
 
-What made them fast (measured, not guessed):
-- the Hamming loops run scalar ``popcnt`` (LLVM's ctpop through an intrinsic), kept out of
-  LLVM's AVX2 vectorisation, which is slower on Zen 1 (see :func:`_scalar`);
+Which path runs is chosen once, at import, from the CPU numba compiles for (see
+:func:`choose_path`); ``SDMTOOL_KERNELS=auto|vector|scalar`` overrides it. Both paths give the
+same numbers to the last bit (integer sums, in any order), and both are compiled and tested on
+every machine; they differ only in speed.
+
+- ``scalar`` (tuned on an AVX2-only AMD Zen 1, kept exactly as it was there): the Hamming loops
+  run scalar ``popcnt`` (LLVM's ctpop through an intrinsic), kept out of LLVM's AVX2
+  vectorisation, which is slower on Zen 1 (see :func:`_scalar`);
+- ``vector`` (for CPUs with a vector popcount: AVX-512 VPOPCNTDQ, NEON ``cnt``): plain loops
+  that LLVM vectorises, on 512-bit registers where the CPU has them (see
+  :func:`_vector_width_512`); the batched scan holds 4 queries and 2 address rows per step, the
+  arithmetic L1 scan takes the shape LLVM turns into ``psadbw``, counter and bit sums add
+  several rows per pass.
+
+What made both fast (measured, not guessed; figures in docs/memory.md):
 - the per-row inner loops live in their own small ``@njit`` functions; written inline in a
   ``prange`` body LLVM did not vectorise them;
 - the batched scans are blocked: a tile of address rows is read once and compared with a few
@@ -12,20 +24,39 @@ What made them fast (measured, not guessed):
 - threads only for large work: a parallel region costs milliseconds when the other core is busy,
   so every scan has a single-thread path chosen by :func:`use_threads`.
 
-Everything is compiled with ``cache=True`` so a CLI call does not pay the JIT each time.
+Everything is compiled with ``cache=True`` so a CLI call does not pay the JIT each time. The two
+paths are different functions, so numba's cache never serves one path's code for the other.
 """
 
 from __future__ import annotations
 
+import os
+import platform
+from typing import NamedTuple
+
 import numpy as np
+from llvmlite import binding as llvm
 from llvmlite import ir
 from numba import njit, prange, types
+from numba.core import config as numba_config
 from numba.extending import intrinsic
+
+from sdmtool.errors import UsageError
+
+PATHS = ("vector", "scalar")
+PATH_VARIABLE = "SDMTOOL_KERNELS"
+# CPU features the benchmark prints: the ones the choice or the vector code depends on.
+RELEVANT_FEATURES = ("popcnt", "avx2", "avx512f", "avx512bw", "avx512vl", "avx512vnni",
+                     "avx512vpopcntdq", "avx512bitalg", "neon")
 
 # Rows per tile in the blocked batch scans and rows summed in int16 before a flush
 # (256 rows of |value| <= 127 stay below 32767).
 TILE_ROWS = 32
 INT16_FLUSH_ROWS = 256
+# Rows per tile in the vector path's batched scans (measured: docs/memory.md).
+VECTOR_TILE_ROWS = 64
+# Bytes summed in int32 by the vector L1 scan before widening (255 * 2**23 < 2**31).
+L1_CHUNK = 1 << 23
 # Work (uint64 words or bytes scanned) above which a scan runs on all threads.
 PARALLEL_MIN_WORK = 1 << 21
 
@@ -34,6 +65,48 @@ def use_threads(work: int) -> bool:
     """True when a scan of ``work`` words is big enough to be worth a parallel region."""
     return work >= PARALLEL_MIN_WORK
 
+
+# ------------------------------------------------------------------------- which path
+
+def target_features() -> frozenset[str]:
+    """The CPU features numba compiles for: the host's, or NUMBA_CPU_FEATURES where set."""
+    flat = numba_config.CPU_FEATURES
+    if flat is None:
+        try:
+            flat = llvm.get_host_cpu_features().flatten()
+        except RuntimeError:  # LLVM cannot read this host's features
+            flat = ""
+    features = frozenset(f[1:] for f in flat.split(",") if f.startswith("+"))
+    if not numba_config.ENABLE_AVX:  # NUMBA_ENABLE_AVX=0 strips them from numba's target too
+        features = frozenset(f for f in features if not f.startswith("avx"))
+    return features
+
+
+def has_vector_popcount(machine: str, features: frozenset[str]) -> bool:
+    """True where one instruction counts the bits of several 64-bit words at once."""
+    if machine.lower() in ("x86_64", "amd64"):
+        return "avx512vpopcntdq" in features
+    if machine.lower() in ("aarch64", "arm64"):
+        return "neon" in features
+    return False
+
+
+def choose_path(setting: str | None, machine: str, features: frozenset[str]) -> str:
+    """The kernel path for a ``SDMTOOL_KERNELS`` value (None or "" mean auto).
+
+    auto: ``vector`` where the CPU has a vector popcount, else ``scalar`` (on AVX2-only x86-64,
+    such as AMD Zen 1 to 3, scalar ``popcnt`` beats LLVM's AVX2 popcount; measured on Zen 1).
+    """
+    value = (setting or "auto").strip().lower()
+    if value == "auto":
+        return "vector" if has_vector_popcount(machine, features) else "scalar"
+    if value in PATHS:
+        return value
+    raise UsageError(f"environment variable {PATH_VARIABLE} must be auto, vector or scalar, "
+                     f"got {setting!r}.")
+
+
+# ------------------------------------------------------------------------- intrinsics
 
 @intrinsic
 def popcount64(typingctx, x):
@@ -56,6 +129,38 @@ def _scalar(typingctx, x):
         return builder.asm(fn_type, "", "=r,0", [args[0]], side_effect=False)
     return types.uint64(types.uint64), codegen
 
+
+@intrinsic
+def _vector_width_512(typingctx):
+    """Let LLVM vectorise the calling function on 512-bit registers (a no-op call).
+
+    On AVX-512 CPUs LLVM prefers 256-bit vectors (older Xeons lowered their clock for 512-bit
+    work); on the Sapphire Rapids Xeon the batched scans run about 20 % faster with 512. The
+    function attribute ``"prefer-vector-width"="512"`` says so for this one function, unlike
+    NUMBA_CPU_FEATURES, which would change every numba function in the process and must be set
+    before numba is imported. CPUs with narrower vectors ignore it. llvmlite's attribute set only
+    takes names it knows, so the string attribute goes into the underlying set.
+    """
+    def codegen(context, builder, signature, args):
+        set.add(builder.function.attributes, '"prefer-vector-width"="512"')
+        return context.get_dummy_value()
+    return types.none(), codegen
+
+
+@intrinsic
+def _add_abs_diff(typingctx, acc, x, y):
+    """``acc + |x - y|`` for uint8 ``x``, ``y`` in int32: the shape LLVM's x86 backend turns
+    into ``psadbw`` (numba's own int32 arithmetic would widen to int64 and lose it)."""
+    def codegen(context, builder, signature, args):
+        i32 = ir.IntType(32)
+        total, a, b = args
+        d = builder.sub(builder.zext(a, i32), builder.zext(b, i32))
+        negative = builder.icmp_signed("<", d, ir.Constant(i32, 0))
+        return builder.add(total, builder.select(negative, builder.neg(d), d))
+    return types.int32(types.int32, types.uint8, types.uint8), codegen
+
+
+# ------------------------------------------------------------- scalar path (Zen 1, AVX2)
 
 @njit(cache=True)
 def _row_hamming(a, q):
@@ -99,15 +204,15 @@ def _row_hamming4(a, q0, q1, q2, q3):
 
 
 @njit(cache=True)
-def hamming_scan(addresses, query, out):
+def scalar_hamming_scan(addresses, query, out):
     """out[i] = Hamming distance between packed rows addresses[i] and query (one thread)."""
     for i in range(addresses.shape[0]):
         out[i] = _row_hamming(addresses[i], query)
 
 
 @njit(cache=True, parallel=True)
-def hamming_scan_parallel(addresses, query, out):
-    """As :func:`hamming_scan`, rows split over the threads in tiles."""
+def scalar_hamming_scan_parallel(addresses, query, out):
+    """As :func:`scalar_hamming_scan`, rows split over the threads in tiles."""
     n = addresses.shape[0]
     n_tiles = (n + TILE_ROWS - 1) // TILE_ROWS
     for t in prange(n_tiles):
@@ -133,7 +238,7 @@ def _hamming_tile(addresses, queries, out, start, stop):
 
 
 @njit(cache=True)
-def hamming_scan_many(addresses, queries, out):
+def scalar_hamming_scan_many(addresses, queries, out):
     """out[j, i] = Hamming distance of queries[j] to addresses[i]; blocked, one thread."""
     n = addresses.shape[0]
     for start in range(0, n, TILE_ROWS):
@@ -141,8 +246,8 @@ def hamming_scan_many(addresses, queries, out):
 
 
 @njit(cache=True, parallel=True)
-def hamming_scan_many_parallel(addresses, queries, out):
-    """As :func:`hamming_scan_many`, tiles split over the threads."""
+def scalar_hamming_scan_many_parallel(addresses, queries, out):
+    """As :func:`scalar_hamming_scan_many`, tiles split over the threads."""
     n = addresses.shape[0]
     n_tiles = (n + TILE_ROWS - 1) // TILE_ROWS
     for t in prange(n_tiles):
@@ -159,37 +264,16 @@ def _row_l1_uint8(a, q):
 
 
 @njit(cache=True)
-def _row_l1_float(a, q):
-    total = 0.0
-    for w in range(a.shape[0]):
-        total += abs(a[w] - q[w])
-    return total
-
-
-@njit(cache=True)
-def l1_scan_uint8(addresses, query, out):
+def scalar_l1_scan_uint8(addresses, query, out):
     """out[i] = sum |addresses[i] - query| over uint8 rows (one thread)."""
     for i in range(addresses.shape[0]):
         out[i] = _row_l1_uint8(addresses[i], query)
 
 
 @njit(cache=True, parallel=True)
-def l1_scan_uint8_parallel(addresses, query, out):
+def scalar_l1_scan_uint8_parallel(addresses, query, out):
     for i in prange(addresses.shape[0]):
         out[i] = _row_l1_uint8(addresses[i], query)
-
-
-@njit(cache=True)
-def l1_scan_float(addresses, query, out):
-    """out[i] = sum |addresses[i] - query| over float64 rows (one thread)."""
-    for i in range(addresses.shape[0]):
-        out[i] = _row_l1_float(addresses[i], query)
-
-
-@njit(cache=True, parallel=True)
-def l1_scan_float_parallel(addresses, query, out):
-    for i in prange(addresses.shape[0]):
-        out[i] = _row_l1_float(addresses[i], query)
 
 
 @njit(cache=True)
@@ -206,7 +290,7 @@ def _flush_int16(total, acc):
 
 
 @njit(cache=True)
-def sum_counter_rows(counters, rows, total):
+def scalar_sum_counter_rows(counters, rows, total):
     """total[j] = sum of counters[r, j] over r in rows (int8 in, int16 partial sums, int32 out)."""
     acc = np.zeros(counters.shape[1], dtype=np.int16)
     for start in range(0, rows.shape[0], INT16_FLUSH_ROWS):
@@ -228,7 +312,7 @@ def _saturating_step(row, signs, low, high):
 
 
 @njit(cache=True)
-def write_counters(counters, rows, signs, low, high):
+def scalar_write_counters(counters, rows, signs, low, high):
     """counters[r] += signs (each +1 or -1), saturating to [low, high], for r in rows."""
     low8 = np.int8(low)
     high8 = np.int8(high)
@@ -262,7 +346,7 @@ def _flush_lanes(total, acc):
 
 
 @njit(cache=True)
-def sum_packed_bit_rows(packed, rows, total):
+def scalar_sum_packed_bit_rows(packed, rows, total):
     """total[b] = number of rows r in rows whose packed bit b is set (little bit order).
 
     Eight byte-wide counters live in one uint64 per data byte; they are flushed every 255 rows
@@ -273,6 +357,301 @@ def sum_packed_bit_rows(packed, rows, total):
         for k in range(start, min(rows.shape[0], start + 255)):
             _add_packed_row(acc, packed[rows[k]])
         _flush_lanes(total, acc)
+
+
+# -------------------------------------------------- vector path (AVX-512 VPOPCNTDQ, NEON)
+
+@njit(cache=True)
+def _vector_row_hamming(a, q):
+    _vector_width_512()
+    s = np.uint64(0)
+    for w in range(a.shape[0]):
+        s += popcount64(a[w] ^ q[w])
+    return np.int64(s)
+
+
+@njit(cache=True)
+def _vector_row_hamming4(a, q0, q1, q2, q3):
+    _vector_width_512()
+    s0 = np.uint64(0)
+    s1 = np.uint64(0)
+    s2 = np.uint64(0)
+    s3 = np.uint64(0)
+    for w in range(a.shape[0]):
+        x = a[w]
+        s0 += popcount64(x ^ q0[w])
+        s1 += popcount64(x ^ q1[w])
+        s2 += popcount64(x ^ q2[w])
+        s3 += popcount64(x ^ q3[w])
+    return np.int64(s0), np.int64(s1), np.int64(s2), np.int64(s3)
+
+
+@njit(cache=True)
+def _vector_rows2_hamming4(a, b, q0, q1, q2, q3):
+    # Two address rows against four queries: each query vector loaded serves two rows, so the
+    # L1 cache delivers 6 loads per 8 xor + popcount + add (24 of the 32 vector registers).
+    _vector_width_512()
+    s0 = np.uint64(0)
+    s1 = np.uint64(0)
+    s2 = np.uint64(0)
+    s3 = np.uint64(0)
+    t0 = np.uint64(0)
+    t1 = np.uint64(0)
+    t2 = np.uint64(0)
+    t3 = np.uint64(0)
+    for w in range(a.shape[0]):
+        x = a[w]
+        y = b[w]
+        u0 = q0[w]
+        u1 = q1[w]
+        u2 = q2[w]
+        u3 = q3[w]
+        s0 += popcount64(x ^ u0)
+        s1 += popcount64(x ^ u1)
+        s2 += popcount64(x ^ u2)
+        s3 += popcount64(x ^ u3)
+        t0 += popcount64(y ^ u0)
+        t1 += popcount64(y ^ u1)
+        t2 += popcount64(y ^ u2)
+        t3 += popcount64(y ^ u3)
+    return (np.int64(s0), np.int64(s1), np.int64(s2), np.int64(s3),
+            np.int64(t0), np.int64(t1), np.int64(t2), np.int64(t3))
+
+
+@njit(cache=True)
+def vector_hamming_scan(addresses, query, out):
+    """out[i] = Hamming distance between packed rows addresses[i] and query (one thread)."""
+    for i in range(addresses.shape[0]):
+        out[i] = _vector_row_hamming(addresses[i], query)
+
+
+@njit(cache=True, parallel=True)
+def vector_hamming_scan_parallel(addresses, query, out):
+    """As :func:`vector_hamming_scan`, rows split over the threads in tiles."""
+    n = addresses.shape[0]
+    n_tiles = (n + TILE_ROWS - 1) // TILE_ROWS
+    for t in prange(n_tiles):
+        for i in range(t * TILE_ROWS, min(n, (t + 1) * TILE_ROWS)):
+            out[i] = _vector_row_hamming(addresses[i], query)
+
+
+@njit(cache=True)
+def _vector_hamming_tile(addresses, queries, out, start, stop):
+    # Queries outermost: four queries (4 rows' worth of words) stay in L1 while the tile's rows
+    # stream past from L2, two at a time; the tile itself came from DRAM once.
+    n_q = queries.shape[0]
+    full_q = n_q - n_q % 4
+    pairs_stop = stop - (stop - start) % 2
+    for j in range(0, full_q, 4):
+        q0 = queries[j]
+        q1 = queries[j + 1]
+        q2 = queries[j + 2]
+        q3 = queries[j + 3]
+        for i in range(start, pairs_stop, 2):
+            d = _vector_rows2_hamming4(addresses[i], addresses[i + 1], q0, q1, q2, q3)
+            out[j, i] = d[0]
+            out[j + 1, i] = d[1]
+            out[j + 2, i] = d[2]
+            out[j + 3, i] = d[3]
+            out[j, i + 1] = d[4]
+            out[j + 1, i + 1] = d[5]
+            out[j + 2, i + 1] = d[6]
+            out[j + 3, i + 1] = d[7]
+        if pairs_stop < stop:
+            d0, d1, d2, d3 = _vector_row_hamming4(addresses[pairs_stop], q0, q1, q2, q3)
+            out[j, pairs_stop] = d0
+            out[j + 1, pairs_stop] = d1
+            out[j + 2, pairs_stop] = d2
+            out[j + 3, pairs_stop] = d3
+    for j in range(full_q, n_q):
+        for i in range(start, stop):
+            out[j, i] = _vector_row_hamming(addresses[i], queries[j])
+
+
+@njit(cache=True)
+def vector_hamming_scan_many(addresses, queries, out):
+    """out[j, i] = Hamming distance of queries[j] to addresses[i]; blocked, one thread."""
+    n = addresses.shape[0]
+    for start in range(0, n, VECTOR_TILE_ROWS):
+        _vector_hamming_tile(addresses, queries, out, start, min(n, start + VECTOR_TILE_ROWS))
+
+
+@njit(cache=True, parallel=True)
+def vector_hamming_scan_many_parallel(addresses, queries, out):
+    """As :func:`vector_hamming_scan_many`, tiles split over the threads."""
+    n = addresses.shape[0]
+    n_tiles = (n + VECTOR_TILE_ROWS - 1) // VECTOR_TILE_ROWS
+    for t in prange(n_tiles):
+        _vector_hamming_tile(addresses, queries, out, t * VECTOR_TILE_ROWS,
+                             min(n, (t + 1) * VECTOR_TILE_ROWS))
+
+
+@njit(cache=True)
+def _vector_l1_uint8_chunk(a, q):
+    _vector_width_512()
+    total = np.int32(0)
+    for w in range(a.shape[0]):
+        total = _add_abs_diff(total, a[w], q[w])
+    return total
+
+
+@njit(cache=True)
+def _vector_row_l1_uint8(a, q):
+    # int32 sums (what psadbw needs) over chunks short enough never to overflow.
+    total = 0
+    n = a.shape[0]
+    for start in range(0, n, L1_CHUNK):
+        stop = min(n, start + L1_CHUNK)
+        total += _vector_l1_uint8_chunk(a[start:stop], q[start:stop])
+    return total
+
+
+@njit(cache=True)
+def vector_l1_scan_uint8(addresses, query, out):
+    """out[i] = sum |addresses[i] - query| over uint8 rows (one thread)."""
+    for i in range(addresses.shape[0]):
+        out[i] = _vector_row_l1_uint8(addresses[i], query)
+
+
+@njit(cache=True, parallel=True)
+def vector_l1_scan_uint8_parallel(addresses, query, out):
+    for i in prange(addresses.shape[0]):
+        out[i] = _vector_row_l1_uint8(addresses[i], query)
+
+
+@njit(cache=True)
+def _vector_add_int8_row(acc, row):
+    _vector_width_512()
+    for j in range(row.shape[0]):
+        acc[j] += row[j]
+
+
+@njit(cache=True)
+def _vector_add_int8_rows4(acc, r0, r1, r2, r3):
+    # Four rows per pass over the int16 sums: a quarter of the loads and stores of acc.
+    _vector_width_512()
+    for j in range(acc.shape[0]):
+        acc[j] += (np.int16(r0[j]) + np.int16(r1[j])) + (np.int16(r2[j]) + np.int16(r3[j]))
+
+
+@njit(cache=True)
+def _vector_flush_int16(total, acc):
+    _vector_width_512()
+    for j in range(acc.shape[0]):
+        total[j] += acc[j]
+        acc[j] = 0
+
+
+@njit(cache=True)
+def vector_sum_counter_rows(counters, rows, total):
+    """total[j] = sum of counters[r, j] over r in rows (int8 in, int16 partial sums, int32 out)."""
+    acc = np.zeros(counters.shape[1], dtype=np.int16)
+    n = rows.shape[0]
+    for start in range(0, n, INT16_FLUSH_ROWS):
+        stop = min(n, start + INT16_FLUSH_ROWS)
+        k = start
+        while k + 4 <= stop:
+            _vector_add_int8_rows4(acc, counters[rows[k]], counters[rows[k + 1]],
+                                   counters[rows[k + 2]], counters[rows[k + 3]])
+            k += 4
+        for r in range(k, stop):
+            _vector_add_int8_row(acc, counters[rows[r]])
+        _vector_flush_int16(total, acc)
+
+
+@njit(cache=True)
+def _vector_saturating_step(row, signs, low, high):
+    _vector_width_512()
+    for j in range(row.shape[0]):
+        v = row[j]
+        s = signs[j]
+        stepped = np.int8(v + s)
+        keep = (s > 0 and v >= high) or (s < 0 and v <= low)
+        row[j] = v if keep else stepped
+
+
+@njit(cache=True)
+def vector_write_counters(counters, rows, signs, low, high):
+    """counters[r] += signs (each +1 or -1), saturating to [low, high], for r in rows."""
+    low8 = np.int8(low)
+    high8 = np.int8(high)
+    for k in range(rows.shape[0]):
+        _vector_saturating_step(counters[rows[k]], signs, low8, high8)
+
+
+@njit(cache=True)
+def _vector_add_bit_planes(planes, row):
+    # planes[i, m] counts bit i of byte m: a shift, a mask and a byte add per bit, 64 bytes per
+    # 512-bit operation, no multiply (the scalar path spreads each byte with a 64-bit multiply).
+    _vector_width_512()
+    p0 = planes[0]
+    p1 = planes[1]
+    p2 = planes[2]
+    p3 = planes[3]
+    p4 = planes[4]
+    p5 = planes[5]
+    p6 = planes[6]
+    p7 = planes[7]
+    one = np.uint8(1)
+    for m in range(row.shape[0]):
+        x = row[m]
+        p0[m] += x & one
+        p1[m] += (x >> np.uint8(1)) & one
+        p2[m] += (x >> np.uint8(2)) & one
+        p3[m] += (x >> np.uint8(3)) & one
+        p4[m] += (x >> np.uint8(4)) & one
+        p5[m] += (x >> np.uint8(5)) & one
+        p6[m] += (x >> np.uint8(6)) & one
+        p7[m] += x >> np.uint8(7)
+
+
+@njit(cache=True)
+def _vector_flush_bit_planes(total, planes):
+    for m in range(planes.shape[1]):
+        for i in range(8):
+            total[8 * m + i] += np.int32(planes[i, m])
+    planes[:] = 0
+
+
+@njit(cache=True)
+def vector_sum_packed_bit_rows(packed, rows, total):
+    """total[b] = number of rows r in rows whose packed bit b is set (little bit order).
+
+    Eight planes of byte-wide counters, flushed every 255 rows before a count could overflow.
+    ``total`` has 8 * packed.shape[1] entries.
+    """
+    planes = np.zeros((8, packed.shape[1]), dtype=np.uint8)
+    for start in range(0, rows.shape[0], 255):
+        for k in range(start, min(rows.shape[0], start + 255)):
+            _vector_add_bit_planes(planes, packed[rows[k]])
+        _vector_flush_bit_planes(total, planes)
+
+
+# --------------------------------------------------------------------- both paths alike
+
+@njit(cache=True)
+def _row_l1_float(a, q):
+    total = 0.0
+    for w in range(a.shape[0]):
+        total += abs(a[w] - q[w])
+    return total
+
+
+@njit(cache=True)
+def l1_scan_float(addresses, query, out):
+    """out[i] = sum |addresses[i] - query| over float64 rows (one thread).
+
+    One path only: summed in order, so every machine gives the same rounding (a vectorised
+    sum would reorder the additions and change the last bits).
+    """
+    for i in range(addresses.shape[0]):
+        out[i] = _row_l1_float(addresses[i], query)
+
+
+@njit(cache=True, parallel=True)
+def l1_scan_float_parallel(addresses, query, out):
+    for i in prange(addresses.shape[0]):
+        out[i] = _row_l1_float(addresses[i], query)
 
 
 @njit(cache=True)
@@ -286,3 +665,51 @@ def threshold_sums(sums, n_rows, tie_bits, out):
     for j in range(out.shape[0]):
         v = np.int32(2) * sums[j] - n
         out[j] = np.uint8(v > 0) | (np.uint8(v == 0) & tie_bits[j])  # branch-free: vectorises
+
+
+# ------------------------------------------------------------------------- dispatch
+
+class Kernels(NamedTuple):
+    """One path's kernels, under the names the rest of the package calls."""
+
+    hamming_scan: object
+    hamming_scan_parallel: object
+    hamming_scan_many: object
+    hamming_scan_many_parallel: object
+    l1_scan_uint8: object
+    l1_scan_uint8_parallel: object
+    sum_counter_rows: object
+    write_counters: object
+    sum_packed_bit_rows: object
+
+
+KERNELS = {
+    "scalar": Kernels(scalar_hamming_scan, scalar_hamming_scan_parallel,
+                      scalar_hamming_scan_many, scalar_hamming_scan_many_parallel,
+                      scalar_l1_scan_uint8, scalar_l1_scan_uint8_parallel,
+                      scalar_sum_counter_rows, scalar_write_counters,
+                      scalar_sum_packed_bit_rows),
+    "vector": Kernels(vector_hamming_scan, vector_hamming_scan_parallel,
+                      vector_hamming_scan_many, vector_hamming_scan_many_parallel,
+                      vector_l1_scan_uint8, vector_l1_scan_uint8_parallel,
+                      vector_sum_counter_rows, vector_write_counters,
+                      vector_sum_packed_bit_rows),
+}
+
+
+def select(path: str) -> None:
+    """Bind this module's public kernel names (``hamming_scan`` ...) to one path's kernels.
+
+    Done once at import; tests and the benchmark call it to run both paths in one process.
+    """
+    global PATH
+    if path not in KERNELS:
+        raise ValueError(f"kernel path must be one of {PATHS}, got {path!r}")
+    globals().update(KERNELS[path]._asdict())
+    PATH = path
+
+
+MACHINE = platform.machine()
+FEATURES = target_features()
+PATH = choose_path(os.environ.get(PATH_VARIABLE), MACHINE, FEATURES)
+select(PATH)
