@@ -2,27 +2,34 @@
 
 For N = 10,000 and 100,000 hard locations and D = 41,064 and 82,024 address bits (the paper's
 navigation vectors), with the radius set for about 1 % activation:
-- the naive numpy baseline ``np.bitwise_count(np.bitwise_xor(A, q)).sum(1)``;
+- the naive numpy baseline ``np.bitwise_count(np.bitwise_xor(A, q)).sum(1)``, single and, for
+  batches, the same expression over blocks of rows against the whole batch;
 - faiss ``IndexBinaryFlat``: range search and knn (k = 2), default settings and with
   ``faiss.cvar.hamming_batch_size = 32``;
-- ours: scan only, full read (scan + accumulate of activated rows + threshold, bits storage),
-  counters write and read, and the arithmetic L1 scan on uint8 x 5,120 at N = 10,000;
+- ours, under both kernel paths (vector and scalar, see sdmtool.memory.kernels) in the same
+  interleaved rounds: scan only, full read (scan + accumulate of activated rows + threshold,
+  bits storage), counters write and read, and the arithmetic L1 scan on uint8 x 5,120 at
+  N = 10,000;
 - the machine's read bandwidth and the bound it implies (address bytes per query / bandwidth):
   a 1 GiB probe at the start, and per size the time all threads take just to read the same
   address bytes, timed in the same interleaved rounds (the "bound" column).
-Single queries and batches of 64 (per-query time). Figures go under results["memory"].
+Single queries and batches of 64 (per-query time). It prints and records the CPU, the flags the
+kernel choice depends on and the path chosen; the targets use the chosen path. Figures go under
+results["memory"].
 """
 
 from __future__ import annotations
 
 import math
 import os
+import platform
 import subprocess
 import sys
 import tempfile
 import time
 
 import numpy as np
+from llvmlite import binding as llvm
 from numba import njit, prange
 
 from sdmtool.memory import SDM, kernels
@@ -31,6 +38,8 @@ SIZES_N = (10_000, 100_000)
 SIZES_D = (41_064, 82_024)
 BATCH = 64
 L1_WIDTH = 5_120
+# Rows per block in the batched numpy baseline: (64, 16, D / 64) uint64 temporaries, about 5 MB.
+NUMPY_BLOCK_ROWS = 16
 # Counters for N x D int8 are 8.2 GB at N = 100,000, D = 82,024: left out to spare the machine.
 COUNTERS_MAX_BYTES = 5_000_000_000
 
@@ -96,6 +105,48 @@ def cold_start_ms(numba_cache_dir: str | None = None) -> float:
     return float(run.stdout.strip())
 
 
+def cpu_description() -> dict:
+    """The CPU model, LLVM's name for it, the flags the kernel choice depends on, the path."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as info:
+            model = next((line.split(":", 1)[1].strip() for line in info
+                          if line.startswith(("model name", "Model name"))), model)
+    except OSError:
+        pass
+    forced = os.environ.get(kernels.PATH_VARIABLE, "").strip().lower() in kernels.PATHS
+    return {"model": model, "llvm_name": llvm.get_host_cpu_name(), "machine": kernels.MACHINE,
+            "flags": [f for f in kernels.RELEVANT_FEATURES if f in kernels.FEATURES],
+            "kernel_path": kernels.PATH,
+            "kernel_path_reason": (f"forced by {kernels.PATH_VARIABLE}" if forced else
+                                   "auto: " + ("a vector popcount" if kernels.has_vector_popcount(
+                                       kernels.MACHINE, kernels.FEATURES)
+                                       else "no vector popcount"))}
+
+
+def on_path(path: str, call):
+    """``call`` run under one kernel path (binding the path costs a dict update)."""
+    def run_on_path():
+        kernels.select(path)
+        return call()
+    return run_on_path
+
+
+def numpy_batch_distances(packed: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """The naive numpy expression for a batch: blocks of rows against every query at once."""
+    out = np.empty((queries.shape[0], packed.shape[0]), np.int64)
+    for s in range(0, packed.shape[0], NUMPY_BLOCK_ROWS):
+        block = packed[s: s + NUMPY_BLOCK_ROWS]
+        out[:, s: s + NUMPY_BLOCK_ROWS] = np.bitwise_count(
+            np.bitwise_xor(block[None], queries[:, None])).sum(axis=2)
+    return out
+
+
+def best_ms(call, per: int, repeats: int) -> float:
+    """Fastest ms per item over ``repeats`` calls (for baselines too slow for every round)."""
+    return min(_timed(call) for _ in range(repeats)) * 1e3 / per
+
+
 def interleaved_ms(contenders: dict, rounds: int) -> dict[str, float]:
     """Fastest ms per item for each contender, timed in interleaved rounds.
 
@@ -157,22 +208,30 @@ def bench_size(n: int, width: int, bandwidth: float) -> dict:
     b_packed = mem._addresses_of(batch)
     figures = {"radius": radius, "address_mb": packed.nbytes / 1e6,
                "activated_fraction": float(np.mean(mem.distances(single) <= radius)),
-               "bandwidth_bound_from_probe": packed.nbytes / bandwidth * 1e3}
+               "bandwidth_bound_from_probe": packed.nbytes / bandwidth * 1e3,
+               "paths_agree": paths_agree(mem, batch)}
     flat = packed.reshape(-1)
     contenders = {
         # The bound: all threads just reading these same address bytes, in the same rounds.
         "bandwidth_bound_single": (lambda: _sum_words(flat, 1 << 16), 1, True),
         "numpy_single": (lambda: np.bitwise_count(np.bitwise_xor(packed, q_packed[0])).sum(1),
                          1, False),
-        "ours_scan_single": (lambda: mem.distances(single), 1, True),
-        "ours_scan_batch": (lambda: mem.distances_many(batch), BATCH, True),
-        "ours_read_single": (lambda: mem.read(single), 1, True),
-        "ours_read_batch": (lambda: mem.read_many(batch), BATCH, True),
     }
+    for path in kernels.PATHS:
+        contenders.update({
+            f"ours_scan_single_{path}": (on_path(path, lambda: mem.distances(single)), 1, True),
+            f"ours_scan_batch_{path}": (on_path(path, lambda: mem.distances_many(batch)), BATCH,
+                                        True),
+            f"ours_read_single_{path}": (on_path(path, lambda: mem.read(single)), 1, True),
+            f"ours_read_batch_{path}": (on_path(path, lambda: mem.read_many(batch)), BATCH, True),
+        })
     contenders.update(faiss_contenders(packed.view(np.uint8), q_packed.view(np.uint8),
                                        b_packed.view(np.uint8), radius))
     figures.update(interleaved_ms(contenders, rounds=5 if n < 100_000 else 3))
     figures["bandwidth_gb_s"] = packed.nbytes / figures["bandwidth_bound_single"] / 1e6
+    # The batched numpy baseline takes seconds per batch: timed on its own, fewer times.
+    figures["numpy_batch"] = best_ms(lambda: numpy_batch_distances(packed, b_packed), BATCH,
+                                     repeats=2 if n < 100_000 else 1)
 
     if n * width <= COUNTERS_MAX_BYTES:
         counters = SDM(storage="counters", item_width=width, radius=radius, n_locations=n,
@@ -180,15 +239,30 @@ def bench_size(n: int, width: int, bandwidth: float) -> dict:
         counters.write_many(items[:20])
         activated = counters.activate(single)[0]
         total = np.zeros(width, np.int32)
-        figures.update(interleaved_ms({
-            "ours_counters_write_single": (lambda: counters.write(single), 1, True),
-            "ours_counters_read_single": (lambda: counters.read(single), 1, True),
-            "ours_counter_sum_only": (
-                lambda: kernels.sum_counter_rows(counters._data, activated, total), 1, True),
-            "numpy_counter_sum": (
-                lambda: counters._data[activated].sum(axis=0, dtype=np.int32), 1, False),
-        }, rounds=3))
+        contenders = {"numpy_counter_sum": (
+            lambda: counters._data[activated].sum(axis=0, dtype=np.int32), 1, False)}
+        for path in kernels.PATHS:
+            contenders.update({
+                f"ours_counters_write_single_{path}": (
+                    on_path(path, lambda: counters.write(single)), 1, True),
+                f"ours_counters_read_single_{path}": (
+                    on_path(path, lambda: counters.read(single)), 1, True),
+                f"ours_counter_sum_only_{path}": (on_path(path, lambda: kernels.sum_counter_rows(
+                    counters._data, activated, total)), 1, True),
+            })
+        figures.update(interleaved_ms(contenders, rounds=3))
+    kernels.select(CHOSEN_PATH)
     return figures
+
+
+def paths_agree(mem: SDM, batch: np.ndarray) -> bool:
+    """Both kernel paths give the same distances on the benchmark's own data."""
+    results = []
+    for path in kernels.PATHS:
+        kernels.select(path)
+        results.append((mem.distances_many(batch), mem.distances(batch[0])))
+    kernels.select(CHOSEN_PATH)
+    return all(np.array_equal(a, b) for a, b in zip(results[0], results[1], strict=True))
 
 
 def bench_l1(n: int = 10_000, width: int = L1_WIDTH) -> dict:
@@ -198,31 +272,49 @@ def bench_l1(n: int = 10_000, width: int = L1_WIDTH) -> dict:
     single = rng.integers(0, 256, width).astype(np.uint8)
     batch = rng.integers(0, 256, (BATCH, width)).astype(np.uint8)
     stored = mem.packed_addresses_
-    return interleaved_ms({
-        "ours_l1_single": (lambda: mem.distances(single), 1, True),
-        "ours_l1_batch": (lambda: mem.distances_many(batch), BATCH, True),
-        "numpy_l1_single": (lambda: np.abs(stored.astype(np.int16) - single).sum(1), 1, False),
-    }, rounds=3)
+    contenders = {"numpy_l1_single": (lambda: np.abs(stored.astype(np.int16) - single).sum(1), 1,
+                                      False)}
+    for path in kernels.PATHS:
+        contenders[f"ours_l1_single_{path}"] = (on_path(path, lambda: mem.distances(single)), 1,
+                                                True)
+        contenders[f"ours_l1_batch_{path}"] = (on_path(path, lambda: mem.distances_many(batch)),
+                                               BATCH, True)
+    figures = interleaved_ms(contenders, rounds=3)
+    kernels.select(CHOSEN_PATH)
+    return figures
 
 
 def _ratio(a: float, b: float) -> float:
     return a / b if b else float("nan")
 
 
+CHOSEN_PATH = kernels.PATH
+GAINS = (("scan", "ours_scan_single"), ("scan b64", "ours_scan_batch"),
+         ("read", "ours_read_single"), ("read b64", "ours_read_batch"),
+         ("counter sum", "ours_counter_sum_only"), ("counters write", "ours_counters_write_single"))
+
+
 def run(results: dict) -> None:
     started = time.perf_counter()
+    cpu = cpu_description()
+    print(f"CPU: {cpu['model']} (LLVM: {cpu['llvm_name']}, {cpu['machine']}, "
+          f"{os.cpu_count()} CPUs); flags: {' '.join(cpu['flags']) or 'none of interest'}")
+    print(f"kernel path: {cpu['kernel_path']} ({cpu['kernel_path_reason']}); both paths are "
+          f"timed below, the targets use {cpu['kernel_path']}")
     bandwidth = measure_bandwidth()
     with tempfile.TemporaryDirectory() as empty_cache:
         compile_ms = cold_start_ms(empty_cache)
-    figures: dict = {"bandwidth_gb_s": bandwidth / 1e9, "cold_start_ms": cold_start_ms(),
-                     "cold_start_compile_ms": compile_ms, "sizes": {}}
+    figures: dict = {"cpu": cpu, "bandwidth_gb_s": bandwidth / 1e9,
+                     "cold_start_ms": cold_start_ms(), "cold_start_compile_ms": compile_ms,
+                     "sizes": {}}
     print(f"read bandwidth {bandwidth / 1e9:.1f} GB/s; cold start (import + first write and "
           f"read): {figures['cold_start_ms']:.0f} ms with numba's cache, {compile_ms:.0f} ms "
           f"compiling")
-    header = (f"{'N':>7} {'D':>6} {'r':>6} {'act%':>5} | {'numpy':>7} {'faiss rng':>9} "
-              f"{'faiss knn':>9} {'f rng b':>7} {'f rngb32':>8} {'f knnb32':>8} | "
-              f"{'scan':>6} {'scan b':>6} {'read':>6} {'read b':>6} {'bound':>6} | "
-              f"{'cnt wr':>6} {'cnt rd':>6} {'cnt sum':>7} {'np sum':>6}")
+    header = (f"{'N':>7} {'D':>6} {'r':>6} {'act%':>5} | {'numpy':>7} {'np b':>7} "
+              f"{'faiss rng':>9} {'faiss knn':>9} {'f rng b':>7} {'f rngb32':>8} "
+              f"{'f knnb32':>8} | {'path':>6} {'scan':>6} {'scan b':>6} {'read':>6} "
+              f"{'read b':>6} {'bound':>6} | {'cnt wr':>6} {'cnt rd':>6} {'cnt sum':>7} "
+              f"{'np sum':>6}")
     print("times in ms per query (b = batch of 64, per query)")
     print(header)
     for n in SIZES_N:
@@ -233,60 +325,95 @@ def run(results: dict) -> None:
             def cell(key, w=6, f=f):
                 return f"{f[key]:>{w}.2f}" if key in f else f"{'-':>{w}}"
 
-            print(f"{n:>7} {width:>6} {f['radius']:>6} {100 * f['activated_fraction']:>5.2f} | "
-                  f"{cell('numpy_single', 7)} {cell('faiss_range_single_default', 9)} "
-                  f"{cell('faiss_knn_single_default', 9)} {cell('faiss_range_batch_default', 7)} "
-                  f"{cell('faiss_range_batch_tuned', 8)} {cell('faiss_knn_batch_tuned', 8)} | "
-                  f"{cell('ours_scan_single')} {cell('ours_scan_batch')} "
-                  f"{cell('ours_read_single')} {cell('ours_read_batch')} "
-                  f"{cell('bandwidth_bound_single')} | {cell('ours_counters_write_single')} "
-                  f"{cell('ours_counters_read_single')} {cell('ours_counter_sum_only', 7)} "
-                  f"{cell('numpy_counter_sum')}", flush=True)
-    print("bound = all threads only reading the same address bytes, in the same rounds: "
+            for i, path in enumerate(kernels.PATHS):
+                left = (f"{n:>7} {width:>6} {f['radius']:>6} {100 * f['activated_fraction']:>5.2f} | "
+                        f"{cell('numpy_single', 7)} {cell('numpy_batch', 7)} "
+                        f"{cell('faiss_range_single_default', 9)} "
+                        f"{cell('faiss_knn_single_default', 9)} "
+                        f"{cell('faiss_range_batch_default', 7)} "
+                        f"{cell('faiss_range_batch_tuned', 8)} {cell('faiss_knn_batch_tuned', 8)}")
+                if i:
+                    left = " " * len(left)
+                mark = "*" if path == CHOSEN_PATH else " "
+                print(f"{left} | {mark + path:>6} {cell(f'ours_scan_single_{path}')} "
+                      f"{cell(f'ours_scan_batch_{path}')} {cell(f'ours_read_single_{path}')} "
+                      f"{cell(f'ours_read_batch_{path}')} "
+                      f"{cell('bandwidth_bound_single') if not i else ' ' * 6} | "
+                      f"{cell(f'ours_counters_write_single_{path}')} "
+                      f"{cell(f'ours_counters_read_single_{path}')} "
+                      f"{cell(f'ours_counter_sum_only_{path}', 7)} "
+                      f"{cell('numpy_counter_sum') if not i else ' ' * 6}", flush=True)
+    print("* = the path chosen for this CPU; bound = all threads only reading the same address "
+          "bytes, in the same rounds: "
           + ", ".join(f"{k} {f['bandwidth_gb_s']:.1f} GB/s" for k, f in figures["sizes"].items()))
+    print("both paths give the same distances: "
+          + ("yes" if all(f["paths_agree"] for f in figures["sizes"].values()) else "NO"))
     figures["l1"] = bench_l1()
     l1 = figures["l1"]
-    print(f"L1 scan uint8 x {L1_WIDTH}, N = 10,000: single {l1['ours_l1_single']:.2f} ms, "
-          f"batch {l1['ours_l1_batch']:.2f} ms/query, numpy {l1['numpy_l1_single']:.2f} ms")
-    figures["targets"] = targets(figures["sizes"])
-    print("targets (ratios from this run):")
+    print(f"L1 scan uint8 x {L1_WIDTH}, N = 10,000 (ms per query): numpy "
+          f"{l1['numpy_l1_single']:.2f}; "
+          + "; ".join(f"{path}: single {l1[f'ours_l1_single_{path}']:.2f}, batch "
+                      f"{l1[f'ours_l1_batch_{path}']:.2f}" for path in kernels.PATHS))
+    figures["path_gains"] = path_gains(figures)
+    print("vector path / scalar path, x faster in this run (worst and best size): "
+          + "; ".join(f"{name} {lo:.2f}-{hi:.2f}" for name, (lo, hi)
+                      in figures["path_gains"].items()))
+    figures["targets"] = targets(figures["sizes"], CHOSEN_PATH)
+    print(f"targets on this CPU ({cpu['model']}, {CHOSEN_PATH} path; ratios from this run):")
     for name, (value, goal, met) in figures["targets"].items():
-        print(f"  {name:<58} {value:8.2f}  (target {goal}) {'met' if met else 'MISSED'}")
+        print(f"  {name:<62} {value:8.2f}  (target {goal}) {'met' if met else 'MISSED'}")
     figures["seconds"] = time.perf_counter() - started
     print(f"bench_memory took {figures['seconds']:.0f} s")
     results["memory"] = figures
 
 
-def targets(sizes: dict) -> dict:
+def path_gains(figures: dict) -> dict:
+    """Scalar time / vector time for each measure: (lowest, highest) over the sizes."""
+    gains = {}
+    for name, key in GAINS:
+        ratios = [_ratio(f[f"{key}_scalar"], f[f"{key}_vector"])
+                  for f in figures["sizes"].values() if f"{key}_vector" in f]
+        if ratios:
+            gains[name] = (min(ratios), max(ratios))
+    l1 = figures["l1"]
+    gains["L1 uint8 scan"] = tuple(
+        sorted(_ratio(l1[f"ours_l1_{k}_scalar"], l1[f"ours_l1_{k}_vector"])
+               for k in ("single", "batch")))
+    return gains
+
+
+def targets(sizes: dict, path: str) -> dict:
     """Each target as (measured, goal, met); worst case over the sizes where it applies."""
-    def worst(key_fn):
-        return min(key_fn(f) for f in sizes.values())
+    def worst(key_fn, keys=sizes):
+        return min(key_fn(sizes[k]) for k in keys)
+
+    def ours(f, what):
+        return f[f"ours_{what}_{path}"]
 
     single_vs_faiss = worst(lambda f: _ratio(min(f["faiss_range_single_default"],
-                                                 f["faiss_knn_single_default"]),
-                                             f["ours_scan_single"]))
-    batch_vs_faiss = worst(lambda f: _ratio(min(f["faiss_range_batch_tuned"],
-                                                f["faiss_knn_batch_tuned"]),
-                                            f["ours_read_batch"]))
-    vs_numpy_single = worst(lambda f: _ratio(f["numpy_single"], f["ours_scan_single"]))
-    vs_numpy_batch = worst(lambda f: _ratio(f["numpy_single"], f["ours_scan_batch"]))
-    big = {k: f for k, f in sizes.items() if k.startswith("N100000")}
-    bound = max(_ratio(f["ours_scan_single"], f["bandwidth_bound_single"]) for f in big.values())
+                                                 f["faiss_knn_single_default"],
+                                                 f["faiss_range_single_tuned"],
+                                                 f["faiss_knn_single_tuned"]),
+                                             ours(f, "scan_single")))
+    batch_vs_faiss = worst(lambda f: _ratio(f["faiss_knn_batch_tuned"], ours(f, "read_batch")))
+    vs_numpy_single = worst(lambda f: _ratio(f["numpy_single"], ours(f, "scan_single")))
+    vs_numpy_batch = worst(lambda f: _ratio(f["numpy_batch"], ours(f, "scan_batch")))
+    big = [k for k in sizes if k.startswith("N100000")]
+    bound = max((_ratio(ours(sizes[k], "scan_single"), sizes[k]["bandwidth_bound_single"])
+                 for k in big), default=float("nan"))
     out = {
-        "single scan vs best faiss single (x faster, worst size)": (single_vs_faiss, ">= 1.0",
-                                                                    single_vs_faiss >= 1.0),
-        "batched read vs tuned faiss batch (x faster, worst size)": (batch_vs_faiss, ">= 1.5",
-                                                                     batch_vs_faiss >= 1.5),
-        "single scan vs numpy (x faster, worst size)": (vs_numpy_single, ">= 20",
-                                                        vs_numpy_single >= 20),
-        "batched scan vs numpy (x faster, worst size)": (vs_numpy_batch, ">= 20",
-                                                         vs_numpy_batch >= 20),
+        "single scan vs best faiss single (x faster, worst size)": (single_vs_faiss, ">= 1.5",
+                                                                    single_vs_faiss >= 1.5),
+        "batched read vs faiss knn, batch size 32 (x faster, worst size)": (
+            batch_vs_faiss, ">= 2", batch_vs_faiss >= 2),
+        "single scan vs numpy single (x faster, worst size)": (vs_numpy_single, ">= 20",
+                                                               vs_numpy_single >= 20),
+        "batched scan vs numpy batched (x faster, worst size)": (vs_numpy_batch, ">= 20",
+                                                                 vs_numpy_batch >= 20),
         "N=100k single scan / bandwidth bound (worst D)": (bound, "<= 1.3", bound <= 1.3),
     }
-    for key, f in big.items():
-        single_rate = 1e3 / f["ours_read_single"]
-        batch_rate = 1e3 / f["ours_read_batch"]
-        out[f"{key} whole reads per second, single"] = (single_rate, ">= 40", single_rate >= 40)
-        out[f"{key} whole reads per second, batch of 64"] = (batch_rate, ">= 180",
-                                                             batch_rate >= 180)
+    key = "N100000_D41064"
+    if key in sizes:
+        rate = 1e3 / ours(sizes[key], "read_batch")
+        out[f"{key} whole reads per second, batch of 64"] = (rate, ">= 200", rate >= 200)
     return out

@@ -387,35 +387,55 @@ def _vector_row_hamming4(a, q0, q1, q2, q3):
 
 
 @njit(cache=True)
-def _vector_rows2_hamming4(a, b, q0, q1, q2, q3):
-    # Two address rows against four queries: each query vector loaded serves two rows, so the
-    # L1 cache delivers 6 loads per 8 xor + popcount + add (24 of the 32 vector registers).
+def _vector_rows4_hamming4(a0, a1, a2, a3, q0, q1, q2, q3):
+    # Four address rows against four queries: each vector loaded serves four xor + popcount +
+    # add, so the L1 cache delivers 8 loads per 16 (24 of the 32 vector registers in use).
     _vector_width_512()
-    s0 = np.uint64(0)
-    s1 = np.uint64(0)
-    s2 = np.uint64(0)
-    s3 = np.uint64(0)
-    t0 = np.uint64(0)
-    t1 = np.uint64(0)
-    t2 = np.uint64(0)
-    t3 = np.uint64(0)
-    for w in range(a.shape[0]):
-        x = a[w]
-        y = b[w]
+    s00 = np.uint64(0)
+    s01 = np.uint64(0)
+    s02 = np.uint64(0)
+    s03 = np.uint64(0)
+    s10 = np.uint64(0)
+    s11 = np.uint64(0)
+    s12 = np.uint64(0)
+    s13 = np.uint64(0)
+    s20 = np.uint64(0)
+    s21 = np.uint64(0)
+    s22 = np.uint64(0)
+    s23 = np.uint64(0)
+    s30 = np.uint64(0)
+    s31 = np.uint64(0)
+    s32 = np.uint64(0)
+    s33 = np.uint64(0)
+    for w in range(a0.shape[0]):
+        x0 = a0[w]
+        x1 = a1[w]
+        x2 = a2[w]
+        x3 = a3[w]
         u0 = q0[w]
         u1 = q1[w]
         u2 = q2[w]
         u3 = q3[w]
-        s0 += popcount64(x ^ u0)
-        s1 += popcount64(x ^ u1)
-        s2 += popcount64(x ^ u2)
-        s3 += popcount64(x ^ u3)
-        t0 += popcount64(y ^ u0)
-        t1 += popcount64(y ^ u1)
-        t2 += popcount64(y ^ u2)
-        t3 += popcount64(y ^ u3)
-    return (np.int64(s0), np.int64(s1), np.int64(s2), np.int64(s3),
-            np.int64(t0), np.int64(t1), np.int64(t2), np.int64(t3))
+        s00 += popcount64(x0 ^ u0)
+        s01 += popcount64(x0 ^ u1)
+        s02 += popcount64(x0 ^ u2)
+        s03 += popcount64(x0 ^ u3)
+        s10 += popcount64(x1 ^ u0)
+        s11 += popcount64(x1 ^ u1)
+        s12 += popcount64(x1 ^ u2)
+        s13 += popcount64(x1 ^ u3)
+        s20 += popcount64(x2 ^ u0)
+        s21 += popcount64(x2 ^ u1)
+        s22 += popcount64(x2 ^ u2)
+        s23 += popcount64(x2 ^ u3)
+        s30 += popcount64(x3 ^ u0)
+        s31 += popcount64(x3 ^ u1)
+        s32 += popcount64(x3 ^ u2)
+        s33 += popcount64(x3 ^ u3)
+    return (np.int64(s00), np.int64(s01), np.int64(s02), np.int64(s03),
+            np.int64(s10), np.int64(s11), np.int64(s12), np.int64(s13),
+            np.int64(s20), np.int64(s21), np.int64(s22), np.int64(s23),
+            np.int64(s30), np.int64(s31), np.int64(s32), np.int64(s33))
 
 
 @njit(cache=True)
@@ -437,32 +457,30 @@ def vector_hamming_scan_parallel(addresses, query, out):
 
 @njit(cache=True)
 def _vector_hamming_tile(addresses, queries, out, start, stop):
-    # Queries outermost: four queries (4 rows' worth of words) stay in L1 while the tile's rows
-    # stream past from L2, two at a time; the tile itself came from DRAM once.
+    # Queries outermost: four queries stay in L1 while the tile's rows stream past from L2, four
+    # at a time; the tile itself came from DRAM once.
     n_q = queries.shape[0]
     full_q = n_q - n_q % 4
-    pairs_stop = stop - (stop - start) % 2
+    full_stop = stop - (stop - start) % 4
     for j in range(0, full_q, 4):
         q0 = queries[j]
         q1 = queries[j + 1]
         q2 = queries[j + 2]
         q3 = queries[j + 3]
-        for i in range(start, pairs_stop, 2):
-            d = _vector_rows2_hamming4(addresses[i], addresses[i + 1], q0, q1, q2, q3)
-            out[j, i] = d[0]
-            out[j + 1, i] = d[1]
-            out[j + 2, i] = d[2]
-            out[j + 3, i] = d[3]
-            out[j, i + 1] = d[4]
-            out[j + 1, i + 1] = d[5]
-            out[j + 2, i + 1] = d[6]
-            out[j + 3, i + 1] = d[7]
-        if pairs_stop < stop:
-            d0, d1, d2, d3 = _vector_row_hamming4(addresses[pairs_stop], q0, q1, q2, q3)
-            out[j, pairs_stop] = d0
-            out[j + 1, pairs_stop] = d1
-            out[j + 2, pairs_stop] = d2
-            out[j + 3, pairs_stop] = d3
+        for i in range(start, full_stop, 4):
+            d = _vector_rows4_hamming4(addresses[i], addresses[i + 1], addresses[i + 2],
+                                       addresses[i + 3], q0, q1, q2, q3)
+            for r in range(4):
+                out[j, i + r] = d[4 * r]
+                out[j + 1, i + r] = d[4 * r + 1]
+                out[j + 2, i + r] = d[4 * r + 2]
+                out[j + 3, i + r] = d[4 * r + 3]
+        for i in range(full_stop, stop):
+            d0, d1, d2, d3 = _vector_row_hamming4(addresses[i], q0, q1, q2, q3)
+            out[j, i] = d0
+            out[j + 1, i] = d1
+            out[j + 2, i] = d2
+            out[j + 3, i] = d3
     for j in range(full_q, n_q):
         for i in range(start, stop):
             out[j, i] = _vector_row_hamming(addresses[i], queries[j])
