@@ -193,8 +193,8 @@ def test_batched_scans_cover_odd_tiles_and_query_remainders(n, n_q):
 
 
 def test_l1_uint8_scan_does_not_overflow_its_int32_partial_sums():
-    # 2**23 + 100 bytes of |255 - 0|: above 2**31 in all, so one int32 sum would wrap.
-    width = (1 << 23) + 100
+    # 2**23 + 2**16 bytes of |255 - 0|: above 2**31 in all, so one int32 sum would wrap.
+    width = (1 << 23) + (1 << 16)
     addresses = np.full((2, width), 255, np.uint8)
     addresses[1, :50] = 0
     out = np.zeros(2, np.int64)
