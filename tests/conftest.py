@@ -3,8 +3,10 @@ from pathlib import Path
 
 import pytest
 
-# Test helpers (fixtures_*.py) import as plain modules.
+# Test helpers (fixtures_*.py) import as plain modules; benchmarks/ as a package from the root
+# (tests/test_memory_kernels.py checks the benchmark's radius), however pytest is started.
 sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(1, str(Path(__file__).parents[1]))
 
 from fixtures_datasets import manipulation_dataset, navigation_dataset, saved  # noqa: E402
 
