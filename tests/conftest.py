@@ -11,15 +11,6 @@ sys.path.insert(1, str(Path(__file__).parents[1]))
 from fixtures_datasets import manipulation_dataset, navigation_dataset, saved  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def data_dir(tmp_path_factory) -> Path:
-    """A small navigation dataset ("nav") and manipulation dataset ("arm"), saved once per module."""
-    root = tmp_path_factory.mktemp("data")
-    saved(navigation_dataset(), root / "nav")
-    saved(manipulation_dataset(), root / "arm")
-    return root
-
-
 @pytest.fixture(scope="module", params=("vector", "scalar"))
 def kernel_path(request) -> str:
     """Runs every test of a module once per kernel path (``sdmtool.memory.kernels.select``), so
@@ -30,3 +21,13 @@ def kernel_path(request) -> str:
     kernels.select(request.param)
     yield request.param
     kernels.select(before)
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory) -> Path:
+    """A small navigation dataset ("nav") and manipulation dataset ("arm"), saved once per module."""
+    root = tmp_path_factory.mktemp("data")
+    saved(navigation_dataset(), root / "nav")
+    saved(manipulation_dataset(), root / "arm")
+    return root
+
