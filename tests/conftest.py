@@ -30,4 +30,3 @@ def data_dir(tmp_path_factory) -> Path:
     saved(navigation_dataset(), root / "nav")
     saved(manipulation_dataset(), root / "arm")
     return root
-
