@@ -3,10 +3,24 @@ from pathlib import Path
 
 import pytest
 
-# Test helpers (fixtures_*.py) import as plain modules.
+# Test helpers (fixtures_*.py) import as plain modules; benchmarks/ as a package from the root
+# (tests/test_memory_kernels.py checks the benchmark's radius), however pytest is started.
 sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(1, str(Path(__file__).parents[1]))
 
 from fixtures_datasets import manipulation_dataset, navigation_dataset, saved  # noqa: E402
+
+
+@pytest.fixture(scope="module", params=("vector", "scalar"))
+def kernel_path(request) -> str:
+    """Runs every test of a module once per kernel path (``sdmtool.memory.kernels.select``), so
+    a machine without a vector popcount still proves the vector path against numpy."""
+    from sdmtool.memory import kernels
+
+    before = kernels.PATH
+    kernels.select(request.param)
+    yield request.param
+    kernels.select(before)
 
 
 @pytest.fixture(scope="module")
