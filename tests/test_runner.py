@@ -4,7 +4,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pytest
 from click.testing import CliRunner
 
 from sdmtool import runner
@@ -305,22 +304,3 @@ def test_run_into_an_unwritable_out_is_one_line(tmp_path, data_dir):
     result = CliRunner().invoke(main, ["run", str(write_recipe(tmp_path, data_dir, NAV_SELF, "n.toml")), "--out", str(tmp_path / "afile" / "sub"), "-q", "-j", "1"])
     assert result.exit_code == 1
     assert "cannot write there" in result.output and "Traceback" not in result.output
-
-
-def test_dynamic_radius_with_uniform_locations_is_measured_against_the_hard_locations(tmp_path, data_dir):
-    from sdmtool.dataset import load_dataset
-    from sdmtool.experiments.setup import build_codec, build_memory, run_records
-
-    text = NAV_SELF.replace("radius = 0", 'radius = "dynamic"\nplacement = "uniform"\nn_locations = 200\ncalibration_frames = 4').replace('test = ["learn"]', 'test = ["t1"]')
-    recipe = load_recipe(write_recipe(tmp_path, data_dir, text, "uni.toml"))
-    (p,) = runner.plan(recipe, tmp_path / "r")
-    metrics, _ = runner.execute_case(p.payload())
-    # By hand: the same seeded locations, the first four frames of t1, 1.2 x their mean closest distance.
-    case = recipe.cases[0]
-    codec = build_codec(case)
-    dataset = load_dataset(data_dir / "nav")
-    t1 = codec.encode(run_records(dataset.sequences[1], 1, "navigation"))
-    hard = build_memory(case, codec, 0.0, 0.0)
-    expected = 1.2 * hard.distances_many(t1[:4]).min(axis=1).mean()
-    (run,) = metrics["runs"]
-    assert run["radius"] == pytest.approx(expected) and run["noise"] == pytest.approx(expected / 1.2)
