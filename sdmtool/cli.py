@@ -183,3 +183,21 @@ def simulate(domain, out, seed, force) -> None:
 
     for path in SIMULATORS[domain](out, seed, overwrite=force):
         click.echo(str(path))
+
+
+# --- export (results -> Foxglove) -----------------------------------------------------------
+
+
+@main.command()
+@click.argument("results", nargs=-1, required=True, type=click.Path(path_type=str))
+@click.option("--out", default="exports", show_default=True, type=click.Path(path_type=str), help="FILE.mcap for one result, else a folder: OUT/<recipe>/<case>.mcap.")
+@click.option("--force", is_flag=True, help="Replace exported files that exist already.")
+def export(results: tuple[str, ...], out: str, force: bool) -> None:
+    """Write RESULTS files or folders as MCAP files that Foxglove opens (layout: docs/foxglove-layout.json)."""
+    from sdmtool.export import export_results
+
+    summary = export_results(list(results), out, force=force)
+    for path in summary.written:
+        click.echo(str(path))
+    for line in summary.skipped:
+        click.echo(f"skipped: {line}", err=True)

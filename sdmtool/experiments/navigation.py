@@ -52,11 +52,14 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
         recalled = np.stack([getattr(r, source) for r in recalls])
         predicted = codec.decode(recalled)["i"].astype(np.int64)
         activated = np.array([r.n_activated for r in recalls], dtype=np.int64)
-        fallbacks = int(sum(r.fallback for r in recalls))
+        fallback = np.array([r.fallback for r in recalls], dtype=bool)
+        fallbacks = int(fallback.sum())
         errors = prediction_errors(predicted)
+        # Every frame's distances (for the export); the distance queries are some of its rows.
+        frame_distances = query_distances(memory.distances_many(items))
         mine = picked[(picked >= offsets[k]) & (picked < offsets[k + 1])] - offsets[k]
         if mine.size:
-            per_query.append(query_distances(memory.distances_many(items[mine])))
+            per_query.append(frame_distances[mine])
         label = dataset.sequences[t].label
         runs.append(
             {
@@ -72,6 +75,9 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
         )
         arrays[f"predicted_index/{label}"] = predicted
         arrays[f"activated/{label}"] = activated
+        arrays[f"fallback/{label}"] = fallback
+        arrays[f"frame_distances/{label}"] = frame_distances
+        arrays.update(_closest_views(codec, stored, recalls, label))
     distances = np.concatenate(per_query)
     arrays["query_distances"] = distances
     summary = summarise_distances(distances)
@@ -107,3 +113,18 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
         "not_in_memory": not_in_memory,
     }
     return metrics, arrays
+
+
+def _closest_views(codec, stored: np.ndarray, recalls: list, label: str) -> dict[str, np.ndarray]:
+    """What the closest hard location holds, per frame, kept small for the export: the index of the
+    learnt item it holds (its view is in the dataset), or -1 where it holds something else (a
+    blend of items), whose views are then kept as they are, in frame order."""
+    closest = np.stack([r.closest for r in recalls])
+    index = codec.decode(closest)["i"].astype(np.int64)
+    held = (index >= 0) & (index < len(stored))
+    held[held] = (closest[held] == stored[index[held]]).all(axis=1)
+    out = {f"closest_item/{label}": np.where(held, index, -1).astype(np.int32)}
+    if not held.all():
+        views = codec.decode(closest[~held])["image"]
+        out[f"closest_view/{label}"] = np.clip(np.rint(views), 0, 255).astype(np.uint8)
+    return out
