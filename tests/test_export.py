@@ -374,3 +374,62 @@ def test_cli_info_lists_an_exported_files_topics(results, tmp_path):
     for run in ("t1", "t2"):
         assert any(line.split()[:3] == [f"/replay/{run}/test_view", "foxglove.RawImage", "12"] for line in result.output.splitlines())
         assert any(line.split()[:3] == [f"/replay/{run}/frame", "sdmtool.ReplayFrame", "12"] for line in result.output.splitlines())
+
+
+# --- the Foxglove layout ----------------------------------------------------------------------
+
+LAYOUT = Path(__file__).resolve().parent.parent / "docs" / "foxglove-layout.json"
+# The layout names the reference runs (recipes/table4.toml); here they stand for the test's runs.
+LAYOUT_RUNS = {"lizard_repeat1": "t1", "pa10_noisy": "noisy", "pa10_starts_near_0": "start-near_0",
+               "pa10_starts_far_0": "start-near_1", "0": "a"}
+
+
+def layout_references(node) -> list[str]:
+    """Every topic or message path (`/topic.field.sub`) a layout's panels name."""
+    found = []
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key in ("imageTopic", "value") and isinstance(value, str):
+                found.append(value)
+            elif key == "topics" and isinstance(value, dict):
+                found += list(value)
+            else:
+                found += layout_references(value)
+    elif isinstance(node, list):
+        for value in node:
+            found += layout_references(value)
+    return found
+
+
+def panels_in(node) -> set[str]:
+    if isinstance(node, str):
+        return {node}
+    return panels_in(node["first"]) | panels_in(node["second"])
+
+
+def test_the_foxglove_layout_names_only_topics_and_fields_the_export_writes(results, tmp_path):
+    export_results([results / "nav.json"], tmp_path / "nav.mcap")
+    export_results([results / "arm.json"], tmp_path / "arm.mcap")
+    empty = Dataset("navigation", [Sequence("learn", {})])
+    drive_out = drive(ExportInput(tmp_path / "d.json", {}, hand_made_drive(), empty))
+    (tmp_path / "drive.mcap").write_bytes(encode_mcap(drive_out.messages(), {}))
+    first = {}
+    for name in ("nav", "arm", "drive"):
+        for topic, items in read_back(tmp_path / f"{name}.mcap")["messages"].items():
+            first[topic] = items[0][1]
+    layout = json.loads(LAYOUT.read_text())
+    references = layout_references(layout["configById"])
+    assert len(references) > 20
+    table4 = (LAYOUT.parent.parent / "recipes" / "table4.toml").read_text()
+    assert all(f'"{label}"' in table4 for label in ("lizard_repeat1", "pa10_noisy", "pa10_starts_near", "pa10_starts_far"))
+    for reference in references:
+        topic, _, field_path = reference.partition(".")
+        mapped = "/".join(LAYOUT_RUNS.get(p, p) for p in topic.split("/"))
+        assert mapped in first, reference
+        message = first[mapped]
+        for name in filter(None, field_path.split(".")):
+            message = message[name] if isinstance(message, dict) else getattr(message, name)
+        assert isinstance(message, (int, float)) or not field_path, reference
+    tabs = layout["configById"][layout["layout"]]["tabs"]
+    used = set().union(*(panels_in(t["layout"]) for t in tabs)) | {layout["layout"]}
+    assert used == set(layout["configById"])
