@@ -166,6 +166,9 @@ def test_replay_arrays_hold_every_frame_and_the_queries_are_among_them(results, 
     rows = np.concatenate([arrays["frame_distances/t1"], arrays["frame_distances/t2"]])
     np.testing.assert_array_equal(arrays["query_distances"], rows[query_positions(len(rows), 10)])
     assert sum(int(arrays[f"fallback/{r}"].sum()) for r in ("t1", "t2")) == metrics["frames_read_from_nearest"]
+    # with reallocation every location holds data: a read falls back exactly when none is in reach
+    for run in ("t1", "t2"):
+        np.testing.assert_array_equal(arrays[f"fallback/{run}"], arrays[f"activated/{run}"] == 0)
     assert np.all(arrays["closest_item/t1"] >= 0) and "closest_view/t1" not in arrays
     # closest = the smallest of all distances: the learnt run against itself is at distance 0
     assert query_distances(np.array([[3.0, 1.0, 2.0]]))[0, 0] == 1.0
@@ -356,9 +359,9 @@ def test_a_bad_result_in_a_folder_stops_the_export_before_any_file_is_written(re
     folder = tmp_path / "mixed"
     for case in ("nav", "arm"):
         result_copy(results, case, folder)
-    (folder / "arm.npz").unlink()
+    (folder / "nav.npz").unlink()  # cases go in name order: arm is ready before nav is refused
     result = run_export(str(folder), "--out", str(tmp_path / "out"))
-    assert result.exit_code == 1 and "arm.npz: missing" in result.output
+    assert result.exit_code == 1 and "nav.npz: missing" in result.output
     assert not (tmp_path / "out").exists()
 
 
