@@ -1,31 +1,78 @@
-"""Writers that never leave half a file: write beside the target under a temporary name, rename."""
+"""Writers that never leave half a file: write beside the target under a temporary name, flush it to
+disk, rename. A failure at any step (disk full, a read-only folder, an interrupt) removes the
+temporary file and leaves the previous file at the target as it was.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import BinaryIO
+
+
+def _temporary(path: Path) -> tuple[int, str]:
+    """A new temporary file beside `path` (same filesystem, so the rename is atomic), honouring the
+    umask (mkstemp alone makes it 0600)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
+    except BaseException:
+        os.close(fd)
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return fd, tmp
+
+
+@contextlib.contextmanager
+def _staged(path: Path) -> Iterator[tuple[BinaryIO, str]]:
+    """A temporary file for `path`, flushed to disk when the block ends; removed on any error."""
+    fd, tmp = _temporary(path)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            yield f, tmp
+            f.flush()
+            os.fsync(f.fileno())  # a full disk may only say so here, before the rename
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 @contextlib.contextmanager
 def atomic_open(path: Path) -> Iterator[BinaryIO]:
     """A binary file that becomes `path` only when the block finishes; on any error it is removed.
 
-    The file honours the umask (mkstemp alone makes it 0600). Creating the folder or the
-    temporary file may raise OSError; the caller names the path in its own error type.
+    Creating the folder or the temporary file, writing, flushing or renaming may raise OSError;
+    the caller names the path in its own error type.
     """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with _staged(path) as (f, tmp):
+        yield f
     try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)
-        with os.fdopen(fd, "wb") as f:
-            yield f
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_together(files: Sequence[tuple[Path, bytes]]) -> None:
+    """Write several files so that none changes unless all were written in full: each goes to a
+    temporary name first, and the renames (which need no space) come last, in the order given."""
+    staged: list[tuple[str, Path]] = []
+    try:
+        for path, data in files:
+            with _staged(path) as (f, tmp):
+                f.write(data)
+            staged.append((tmp, path))
+        while staged:
+            tmp, path = staged[0]
+            os.replace(tmp, path)
+            staged.pop(0)
+    except BaseException:
+        for tmp, _ in staged:
+            Path(tmp).unlink(missing_ok=True)
         raise

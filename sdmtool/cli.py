@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
+import threading
 
 import click
 
@@ -10,15 +13,43 @@ from sdmtool import __version__
 from sdmtool.errors import SdmtoolError
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that every writer cleans up as for Ctrl-C."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """While a command runs, SIGTERM unwinds like Ctrl-C (the default would end the process on the
+    spot, leaving temporary files); the previous handler comes back afterwards."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 class _Group(click.Group):
-    """A click group that reports SdmtoolError as one line and its exit code, never a traceback."""
+    """A click group that reports SdmtoolError as one line and its exit code, never a traceback;
+    an interrupt (Ctrl-C, SIGTERM) is one line too, after the writers have cleaned up."""
 
     def invoke(self, ctx: click.Context):
         try:
-            return super().invoke(ctx)
+            with _sigterm_as_interrupt():
+                return super().invoke(ctx)
         except SdmtoolError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(exc.exit_code)
+        except KeyboardInterrupt as exc:
+            signum = signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT
+            click.echo(f"error: stopped by {signum.name}; nothing half-written is left (what was finished is kept)", err=True)
+            sys.exit(128 + signum)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -36,14 +67,16 @@ def main() -> None:
 @main.command()
 @click.argument("recipe", type=click.Path(dir_okay=False, path_type=str))
 @click.option("--dry-run", is_flag=True, help="Print the expanded cases and their sizes; run nothing.")
-@click.option("--jobs", "-j", type=click.IntRange(min=1), default=None, help="Cases run at once (default: CPU count).")
+@click.option("--jobs", "-j", type=click.IntRange(min=1), default=None, help="Cases run at once (default: as many as fit in memory, at most the CPU count).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=str), default="results", show_default=True)
 @click.option("--force", is_flag=True, help="Rerun cases whose results already exist.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 @click.option("--scheduler", default=None, metavar="ADDRESS", help="Run on Dask: tcp://HOST:PORT (a running `dask scheduler`) or local:N (N local worker processes).")
 def run(recipe: str, dry_run: bool, jobs: int | None, out_dir: str, force: bool, quiet: bool, scheduler: str | None) -> None:
-    """Run the experiment(s) a RECIPE declares; results go to OUT/<recipe>/<case>.json."""
-    import os
+    """Run the experiment(s) a RECIPE declares; results go to OUT/<recipe>/<case>.json.
+
+    A second run on the same OUT computes only the cases no other run holds, and waits for those.
+    """
     from pathlib import Path
 
     from sdmtool import runner
@@ -63,21 +96,29 @@ def run(recipe: str, dry_run: bool, jobs: int | None, out_dir: str, force: bool,
         rows = runner.describe(planned)
         click.echo(f"{loaded.name}: {len(rows)} case(s)")
         click.echo(format_rows(rows))
+        if scheduler is not None:
+            click.echo(cluster.check_memory(where, planned))
+        else:
+            fit, available = runner.fitting_jobs(planned, jobs)
+            if available is not None:
+                click.echo(f"memory: {available} available; {fit} case(s) at once fit" + ("" if jobs else " (the default --jobs)"))
         return
+    notify = lambda text: click.echo(text, err=True)  # noqa: E731
     if scheduler is not None:
         factory = cluster.dask_executor_factory(where, planned)
-        outcome = runner.run_planned(planned, jobs=len(planned), executor_factory=factory, force=force, progress=not quiet)
+        outcome = runner.run_planned(planned, jobs=None, executor_factory=factory, force=force, progress=not quiet, notify=notify)
     else:
-        outcome = runner.run_planned(planned, jobs=jobs or os.cpu_count() or 1, force=force, progress=not quiet)
+        outcome = runner.run_planned(planned, jobs=jobs, force=force, progress=not quiet, notify=notify)
+    elsewhere = f", {len(outcome.elsewhere)} done by another run" if outcome.elsewhere else ""
     click.echo(
-        f"{loaded.name}: {len(outcome.ran)} ran, {len(outcome.skipped)} already done, {len(outcome.failed)} failed"
+        f"{loaded.name}: {len(outcome.ran)} ran, {len(outcome.skipped)} already done{elsewhere}, {len(outcome.failed)} failed"
         f" -> {Path(out_dir) / loaded.name}"
     )
     rows = summary_rows(planned)
     if rows:
         click.echo(format_rows(rows))
-    for name, error in outcome.failed.items():
-        click.echo(f"failed: {name}: {error}", err=True)
+    for error in outcome.failed.values():
+        click.echo(f"error: {error}", err=True)
     if not outcome.ok:
         sys.exit(1)
 

@@ -11,6 +11,9 @@ How datasets reach the workers, once per worker process, never once per case (th
   a worker that restarts or joins later gets it too), and takes it back off when the sweep ends.
 The rule is decided per dataset when the sweep starts, from the workers connected then.
 Results always come back to the client, which writes them; workers need no access to the results.
+
+Before any case is submitted, each worker's memory limit (or, without one, the memory its host has
+available) must hold as many of the largest cases as the worker runs at once (`sdmtool.footprint`).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from sdmtool import runner
+from sdmtool import footprint, runner
 from sdmtool.errors import UsageError
 
 try:
@@ -217,7 +220,7 @@ def dask_executor_factory(
     @contextlib.contextmanager
     def factory(jobs: int) -> Iterator[DaskExecutor]:
         with _client(spec, connect_timeout) as client:
-            routes = _prepare_datasets(client, wanted, datasets)
+            routes = _prepare_datasets(client, wanted, datasets, runner.pending(planned))
             executor = DaskExecutor(client, routes)
             try:
                 yield executor
@@ -229,6 +232,44 @@ def dask_executor_factory(
                         client.unregister_worker_plugin(_plugin_name(wanted))
 
     return factory
+
+
+def worker_memory(client: Any) -> list[footprint.WorkerMemory]:
+    """Each connected worker's threads and the bytes it may use: its memory limit up to the fraction
+    at which Dask's nanny stops it, or what its host has available when it has no limit."""
+    import dask
+
+    _wait_for_workers(client)
+    terminate = dask.config.get("distributed.worker.memory.terminate", 0.95) or 1.0
+    found = []
+    hosts = None
+    for address, info in sorted(client.scheduler_info(n_workers=-1)["workers"].items()):
+        name, threads, limit = str(info.get("name", address)), int(info.get("nthreads", 1)), info.get("memory_limit")
+        if limit:
+            found.append(footprint.WorkerMemory(name, threads, int(limit * terminate), f"its memory limit {footprint.format_bytes(limit)} x {terminate:g}"))
+            continue
+        hosts = hosts if hosts is not None else client.run(footprint.available_memory)
+        available = hosts.get(address)
+        if available is not None:
+            found.append(footprint.WorkerMemory(name, threads, available.bytes, f"no limit; its host has {available}"))
+    return found
+
+
+def _check_workers(client: Any, planned: list[runner.PlannedCase]) -> list[footprint.WorkerMemory]:
+    workers = worker_memory(client)
+    footprint.check_workers([runner.estimate(p) for p in planned], workers)
+    return workers
+
+
+def check_memory(scheduler: Scheduler | str, planned: list[runner.PlannedCase], connect_timeout: float = CONNECT_TIMEOUT_S) -> str:
+    """For `--dry-run --scheduler`: check the cases against the workers' memory; a line saying so."""
+    spec = parse_scheduler(scheduler) if isinstance(scheduler, str) else scheduler
+    with _client(spec, connect_timeout) as client:
+        workers = _check_workers(client, planned)
+    least = min(workers, key=lambda w: w.bytes, default=None)
+    if least is None:
+        return "memory: no worker says how much memory it may use; nothing checked"
+    return f"memory: {len(workers)} worker(s), the smallest may use {footprint.format_bytes(least.bytes)} ({least.source}); every case fits"
 
 
 # Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 in its workers (and in the process that starts
@@ -278,14 +319,12 @@ def _client(spec: Scheduler, connect_timeout: float) -> Iterator[Any]:
         yield client
 
 
-def _prepare_datasets(client: Any, wanted: dict[str, str], forced: str) -> dict[str, DatasetRoute]:
-    """Check the workers run our sdmtool, pick each dataset's route and upload where needed."""
+def _prepare_datasets(client: Any, wanted: dict[str, str], forced: str, todo: list[runner.PlannedCase]) -> dict[str, DatasetRoute]:
+    """Check the workers run our sdmtool and have the memory for the cases `todo`, pick each
+    dataset's route and upload where needed."""
     from sdmtool import __version__
 
-    try:
-        client.wait_for_workers(1, timeout=WORKER_WAIT_S)
-    except (TimeoutError, OSError):
-        raise UsageError(f"--scheduler: no worker joined the scheduler within {WORKER_WAIT_S:g} s; start `dask worker SCHEDULER_ADDRESS` on the hosts") from None
+    _wait_for_workers(client)
     try:
         versions = client.run(_worker_versions)
     except Exception as exc:  # noqa: BLE001 - one clear sentence instead of a Dask traceback
@@ -296,6 +335,7 @@ def _prepare_datasets(client: Any, wanted: dict[str, str], forced: str) -> dict[
     if others := {w: v for w, v in versions.items() if v != __version__}:
         worker, version = next(iter(others.items()))
         raise UsageError(f"--scheduler: worker {worker} runs sdmtool {version}, this client {__version__}; install the same version")
+    _check_workers(client, todo)
     if forced == "auto":
         routes = choose_routes(wanted, client.run(_manifest_hashes, list(wanted)))
     else:
@@ -304,6 +344,13 @@ def _prepare_datasets(client: Any, wanted: dict[str, str], forced: str) -> dict[
     if uploads:
         client.register_plugin(DatasetUpload(uploads), name=_plugin_name(wanted))
     return routes
+
+
+def _wait_for_workers(client: Any) -> None:
+    try:
+        client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+    except (TimeoutError, OSError):
+        raise UsageError(f"--scheduler: no worker joined the scheduler within {WORKER_WAIT_S:g} s; start `dask worker SCHEDULER_ADDRESS` on the hosts") from None
 
 
 def _plugin_name(wanted: dict[str, str]) -> str:

@@ -1,11 +1,18 @@
 """Result files: one JSON per case (resolved case, hashes, versions, metrics, timings) plus an
-`.npz` side file for arrays, both written atomically; and reading them back for reports.
+`.npz` side file for arrays, written together and atomically; and reading them back for reports.
+
+A result file carries its own SHA-256 (`checksum`, over the file as written without that key) and
+the side file's (`arrays_sha256`), and is written in one canonical form, so a file that was
+truncated, had a byte changed, or lost or swapped its side file is refused with one line, never
+read as if it were whole.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
+import zipfile
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -13,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from sdmtool.atomic import atomic_open
+from sdmtool.atomic import atomic_open, write_together
 from sdmtool.errors import ResultsError
 
-RESULT_SCHEMA = 1
+RESULT_SCHEMA = 2  # 2: checksums of the file and of its side file
 _VERSIONED = ("sdmtool", "numpy", "numba", "rosbags", "mcap", "opencv-python-headless")
 
 
@@ -31,12 +38,17 @@ def package_versions() -> dict[str, str]:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` atomically; an unwritable place is a ResultsError naming the folder."""
+    """Write `data` to `path` atomically; a failed write (a full disk, a read-only folder) is a
+    ResultsError naming the file, and the previous file at `path` stays as it was."""
     try:
         with atomic_open(path) as f:
             f.write(data)
     except OSError as exc:
-        raise ResultsError(f"{path.parent}: cannot write there ({exc.strerror or exc})") from None
+        raise ResultsError(_cannot_write(path, exc)) from None
+
+
+def _cannot_write(path: Path, exc: OSError) -> str:
+    return f"{path}: cannot write there ({exc.strerror or exc}); the previous file, if any, is unchanged"
 
 
 @dataclass
@@ -60,13 +72,10 @@ class CaseResult:
         return self.record.get("status") != "ok"
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The case's side-file arrays, read once (several figures use the same result)."""
+        """The case's side-file arrays, read once (several figures use the same result) and
+        checked against the hash the result file holds."""
         if self._arrays is None:
-            side = self.path.with_suffix(".npz")
-            self._arrays = {}
-            if side.exists():
-                with np.load(side) as z:
-                    self._arrays = {k: z[k] for k in z.files}
+            self._arrays = read_arrays(self.path, self.record)
         return self._arrays
 
 
@@ -74,26 +83,93 @@ def result_path(out_dir: Path, recipe: str, case_name: str) -> Path:
     return out_dir / recipe / f"{case_name}.json"
 
 
+def _canonical(record: dict[str, Any]) -> bytes:
+    return json.dumps(record, indent=2, sort_keys=True, default=_jsonable).encode()
+
+
+def _checksum(record: dict[str, Any]) -> str:
+    return hashlib.sha256(_canonical({k: v for k, v in record.items() if k != "checksum"})).hexdigest()
+
+
+def encode_result(record: dict[str, Any], arrays_sha256: str | None = None) -> bytes:
+    """The bytes of a result file for `record` (schema and checksums added)."""
+    # One round trip through JSON first, so what is hashed is what a reader parses back.
+    plain = json.loads(_canonical({**record, "schema": RESULT_SCHEMA, "arrays_sha256": arrays_sha256}))
+    plain.pop("checksum", None)
+    return _canonical({**plain, "checksum": _checksum(plain)})
+
+
 def write_result(path: Path, record: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
-    """Arrays first, then the JSON: a JSON on disk always has its side file complete."""
+    """The side file and the JSON are staged in full before either replaces its predecessor, so a
+    failed write leaves the previous result whole; a JSON never pairs with another run's arrays."""
     side = path.with_suffix(".npz")
+    files = []
+    digest = None
     if arrays:
         buffer = io.BytesIO()
         np.savez_compressed(buffer, **arrays)
-        atomic_write_bytes(side, buffer.getvalue())
-    else:
-        side.unlink(missing_ok=True)  # never leave an earlier run's arrays beside this result
-    text = json.dumps({"schema": RESULT_SCHEMA, **record}, indent=2, sort_keys=True, default=_jsonable)
-    atomic_write_bytes(path, text.encode())
+        files.append((side, buffer.getvalue()))
+        digest = hashlib.sha256(files[0][1]).hexdigest()
+    files.append((path, encode_result(record, digest)))
+    try:
+        write_together(files)
+        if not arrays:
+            side.unlink(missing_ok=True)  # never leave an earlier run's arrays beside this result
+    except OSError as exc:
+        raise ResultsError(_cannot_write(path, exc)) from None
+
+
+def read_result(path: Path) -> dict[str, Any]:
+    """The record of the result file at `path`, checked whole; ResultsError (one line) otherwise."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ResultsError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    try:
+        record = json.loads(raw)
+    except (ValueError, RecursionError):
+        raise ResultsError(f"{path}: not a readable result file (not JSON: truncated or damaged); rerun its recipe") from None
+    if not isinstance(record, dict) or "case" not in record or not isinstance(record.get("schema"), int):
+        raise ResultsError(f"{path}: not an sdmtool result (expected schema {RESULT_SCHEMA} with a 'case')")
+    if record["schema"] != RESULT_SCHEMA:
+        raise ResultsError(f"{path}: result schema {record['schema']}, expected {RESULT_SCHEMA} (written by another sdmtool version); rerun its recipe")
+    if record.get("checksum") != _checksum(record) or _canonical(record) != raw:
+        raise ResultsError(f"{path}: damaged result file (its checksum does not match its content); rerun its recipe")
+    case = record["case"]
+    if not isinstance(case, dict) or not isinstance(case.get("name"), str) or not isinstance(case.get("recipe"), str):
+        raise ResultsError(f"{path}: not an sdmtool result (its 'case' lacks a name or recipe)")
+    return record
+
+
+def read_arrays(path: Path, record: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The side-file arrays of the result at `path`, checked against the record's hash."""
+    expected = record.get("arrays_sha256")
+    if expected is None:
+        return {}
+    side = path.with_suffix(".npz")
+    try:
+        raw = side.read_bytes()
+    except OSError as exc:
+        raise ResultsError(f"{side}: the arrays of {path.name} cannot be read ({exc.strerror or exc}); rerun its recipe") from None
+    if hashlib.sha256(raw).hexdigest() != expected:
+        raise ResultsError(f"{side}: damaged or foreign arrays file (its hash does not match {path.name}); rerun its recipe")
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ResultsError(f"{side}: unreadable arrays ({exc}); rerun its recipe") from None
 
 
 def finished_digest(path: Path) -> str | None:
-    """The hash of a successful result at `path`, or None if there is none (missing, failed, unreadable)."""
+    """The hash of a successful, whole result at `path` (arrays included), or None if there is none."""
     try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError):
+        record = read_result(path)
+        if record.get("status") != "ok":
+            return None
+        read_arrays(path, record)
+    except ResultsError:
         return None
-    return record.get("hash") if record.get("status") == "ok" else None
+    return record.get("hash")
 
 
 def load_results(paths: list[str | Path]) -> list[CaseResult]:
@@ -106,15 +182,7 @@ def load_results(paths: list[str | Path]) -> list[CaseResult]:
             files.append(p)
         else:
             raise ResultsError(f"{p}: no such results file or folder")
-    results = []
-    for f in files:
-        try:
-            record = json.loads(f.read_text())
-        except (OSError, ValueError) as exc:
-            raise ResultsError(f"{f}: not a readable result file ({exc})") from None
-        if not isinstance(record, dict) or record.get("schema") != RESULT_SCHEMA or "case" not in record:
-            raise ResultsError(f"{f}: not an sdmtool result (expected schema {RESULT_SCHEMA} with a 'case')")
-        results.append(CaseResult(record, f))
+    results = [CaseResult(read_result(f), f) for f in files]
     if not results:
         raise ResultsError(f"no result files found under {', '.join(map(str, paths))}")
     return sorted(results, key=lambda r: (r.record["case"]["recipe"], r.name))

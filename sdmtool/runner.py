@@ -4,28 +4,44 @@
 Cases are independent, so the executor is the only thing that changes between running in this
 process, on a local process pool, or on a cluster. `execute_case` is a plain top-level function
 over plain data, so it pickles to any worker.
+
+Before anything runs, each case's estimated peak memory (`sdmtool.footprint`) is checked against
+the memory available, and the local pool runs only as many cases at once as fit. Each case is
+claimed (`sdmtool.runlock`) just before it is submitted: a second run on the same --out computes
+only cases no one holds, waits for those another run holds, and takes over the claims of runs that
+were killed. A failed case is one line in the tool's words; its exception goes to its result file.
 """
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures as cf
 import contextlib
 import hashlib
 import multiprocessing
+import os
+import signal
 import time
-import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from tqdm import tqdm
 
+from sdmtool import footprint, runlock
 from sdmtool.dataset import Dataset, load_dataset
-from sdmtool.errors import DatasetError, RecipeError, SdmtoolError
+from sdmtool.errors import DatasetError, RecipeError, ResultsError, SdmtoolError
+from sdmtool.failures import case_message, exception_record, keep_traceback
 from sdmtool.recipe import Case, Recipe
-from sdmtool.results import finished_digest, package_versions, result_path, write_result
+from sdmtool.results import (
+    finished_digest,
+    package_versions,
+    read_result,
+    result_path,
+    write_result,
+)
 
 
 @dataclass(frozen=True)
@@ -45,7 +61,8 @@ class PlannedCase:
 class RunSummary:
     ran: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
-    failed: dict[str, str] = field(default_factory=dict)
+    failed: dict[str, str] = field(default_factory=dict)  # case name -> one line for the user
+    elsewhere: list[str] = field(default_factory=list)  # finished by another run on the same --out
     results: dict[str, dict] = field(default_factory=dict)  # case name -> result record
 
     @property
@@ -117,7 +134,16 @@ def forget_dataset(path: str) -> None:
 
 
 def execute_case(payload: dict[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Run one case; return its metrics (with timings) and its arrays. Raises on failure."""
+    """Run one case; return its metrics (with timings) and its arrays. Raises on failure, with the
+    traceback text attached to the exception (it reaches the client from any worker)."""
+    try:
+        return _execute(payload)
+    except Exception as exc:
+        keep_traceback(exc)
+        raise
+
+
+def _execute(payload: dict[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     # Imported here so a worker pays for the protocols it runs, and import cycles stay away.
     from sdmtool.experiments import run_protocol
 
@@ -131,7 +157,7 @@ def execute_case(payload: dict[str, Any]) -> tuple[dict[str, Any], dict[str, np.
         if (have := dataset_sha256(path)) != expected:
             raise SdmtoolError(
                 f"{path}: dataset changed since the run was planned "
-                f"(sha256 {have[:12]}, expected {expected[:12]})"
+                f"(sha256 {have[:12]}, expected {expected[:12]}); run the command again"
             )
     started = time.perf_counter()
     metrics, arrays = run_protocol(case, dataset)
@@ -139,21 +165,44 @@ def execute_case(payload: dict[str, Any]) -> tuple[dict[str, Any], dict[str, np.
     return metrics, arrays
 
 
+def estimate(p: PlannedCase) -> footprint.Footprint:
+    """The case's estimated peak memory."""
+    return footprint.estimate(p.case, cached_dataset(p.dataset_path) if p.dataset_path else None)
+
+
 ExecutorFactory = Callable[[int], contextlib.AbstractContextManager[cf.Executor]]
 # An executor may also offer `running_count() -> int` (cases executing now, e.g. as a cluster's
 # scheduler sees them); without it the progress bar shows min(workers, cases not yet done).
 _PROGRESS_REFRESH_S = 1.0
+_HELD_POLL_S = 1.0  # how often a run looks again at cases another run holds
+
+
+def _ignore_interrupts() -> None:
+    """Pool workers leave Ctrl-C to the client, which stops them; no traceback from each worker."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 @contextlib.contextmanager
 def local_executor(jobs: int) -> Iterator[cf.Executor]:
-    """One job: run in this process (no pickling, no start-up); more: a process pool."""
+    """One job: run in this process (no pickling, no start-up); more: a process pool.
+
+    When the run stops early (an interrupt, a failed write) the pool's workers are stopped at once
+    rather than waited for: they compute only, the client writes every result.
+    """
     if jobs <= 1:
         yield _InlineExecutor()
         return
     # spawn: workers start clean (no forked numba or OpenCV thread state).
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+    pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_interrupts)
+    try:
         yield pool
+    except BaseException:
+        for process in list(getattr(pool, "_processes", {}).values()):  # no public way before Python 3.14
+            with contextlib.suppress(Exception):
+                process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 class _InlineExecutor(cf.Executor):
@@ -161,50 +210,165 @@ class _InlineExecutor(cf.Executor):
         future: cf.Future = cf.Future()
         try:
             future.set_result(fn(*args, **kwargs))
-        except BaseException as exc:  # noqa: BLE001 - the runner records every failure
+        except Exception as exc:  # noqa: BLE001 - the runner records every failure; interrupts go up
             future.set_exception(exc)
         return future
+
+
+def pending(planned: list[PlannedCase], *, force: bool = False) -> list[PlannedCase]:
+    """The cases a run would compute: all with `force`, else those without a finished result."""
+    return [p for p in planned if force or finished_digest(p.path) != p.digest]
 
 
 def run_planned(
     planned: list[PlannedCase],
     *,
-    jobs: int = 1,
-    executor_factory: ExecutorFactory = local_executor,
+    jobs: int | None = 1,
+    executor_factory: ExecutorFactory | None = None,
     force: bool = False,
     progress: bool = True,
+    notify: Callable[[str], None] | None = None,
+    available: footprint.Available | None | Literal["measure"] = "measure",
 ) -> RunSummary:
-    """Execute the cases whose result is missing or stale; write each result as it arrives."""
+    """Execute the cases whose result is missing or stale; write each result as it arrives.
+
+    Without `executor_factory`, cases run here (one job) or on a local process pool; the cases'
+    footprints are checked first against the memory `available` (measured unless given; None
+    skips the check), and `jobs=None` runs as many at once as fit. With a factory (a cluster),
+    every case is handed to it at once (it gets `jobs`, None: the number of cases) and it checks
+    its workers' memory itself. `notify` gets one-line notes: a damaged result computed again, a case another
+    run holds, a stale claim taken over.
+    """
     summary = RunSummary()
-    todo = []
-    for p in planned:
-        if not force and finished_digest(p.path) == p.digest:
-            summary.skipped.append(p.case.name)
-        else:
-            todo.append(p)
+    todo = pending(planned, force=force)
+    names = {p.case.name for p in todo}
+    summary.skipped = [p.case.name for p in planned if p.case.name not in names]
+    notify = notify or (lambda _text: None)
+    for p in todo:
+        if not force and (problem := _damaged(p.path)):
+            notify(f"note: {problem}; computing case {p.case.name} again")
     if not todo:
         return summary
-    versions = package_versions()
-    bar = tqdm(total=len(todo), desc="cases", unit="case", disable=not progress, leave=False)
-    workers = min(jobs, len(todo))
-    with executor_factory(workers) as executor:
-        futures = {executor.submit(execute_case, p.payload()): p for p in todo}
-        pending = set(futures)
-        while pending:
-            # Wake now and then even when nothing finished: the running count moves, and Ctrl-C lands.
-            done, pending = cf.wait(pending, timeout=_PROGRESS_REFRESH_S, return_when=cf.FIRST_COMPLETED)
-            for future in done:
-                _record(futures[future], future, versions, summary)
-                bar.update(1)
-            if progress:
-                bar.set_postfix({"running": _running(executor, workers, len(pending)), "failed": len(summary.failed)})
-    bar.close()
+    if executor_factory is None:
+        workers, _ = fitting_jobs(todo, jobs, available)
+        executor_factory, in_flight = local_executor, workers
+    else:  # the factory's executor queues what its workers cannot take yet
+        workers, in_flight = min(jobs or len(todo), len(todo)), len(todo)
+    sweep = _Sweep(todo, workers, in_flight, force, notify, summary, progress)
+    try:
+        with executor_factory(workers) as executor:
+            sweep.drive(executor)
+    finally:
+        sweep.close()
     return summary
 
 
-def _running(executor: cf.Executor, workers: int, pending: int) -> int:
+def fitting_jobs(
+    planned: list[PlannedCase], jobs: int | None, available: footprint.Available | None | Literal["measure"] = "measure"
+) -> tuple[int, footprint.Available | None]:
+    """How many of these cases run at once on this machine (`jobs`, or as many as fit), and the
+    memory that was checked; a case (or `jobs` cases) too big for it is an error saying what to lower."""
+    if available == "measure":
+        available = footprint.available_memory()
+    sizes = [estimate(p) for p in planned]
+    return footprint.fitting_jobs(sizes, available, os.cpu_count() or 1, jobs), available
+
+
+def _damaged(path: Path) -> str | None:
+    """Why the result file at `path` cannot be used, if there is one and it is broken."""
+    if not path.exists():
+        return None
+    try:
+        read_result(path)
+    except ResultsError as exc:
+        return str(exc)
+    return None
+
+
+class _Sweep:
+    """One run's cases in flight: up to `in_flight` claimed cases submitted at a time (as many as
+    the pool has workers, so a case is claimed only when it can start); cases another run holds
+    wait their turn (and count as done when that run writes them)."""
+
+    def __init__(self, todo: list[PlannedCase], workers: int, in_flight: int, force: bool, notify: Callable[[str], None],
+                 summary: RunSummary, progress: bool) -> None:
+        self.queue = collections.deque(todo)
+        self.workers, self.in_flight, self.force, self.notify, self.summary = workers, in_flight, force, notify, summary
+        self.started_ns = time.time_ns()
+        self.versions = package_versions()
+        self.claims: dict[str, runlock.Claim] = {}
+        self.futures: dict[cf.Future, PlannedCase] = {}
+        self.told: set[str] = set()
+        self.progress = progress
+        self.bar = tqdm(total=len(todo), desc="cases", unit="case", disable=not progress, leave=False)
+
+    def drive(self, executor: cf.Executor) -> None:
+        while self.queue or self.futures:
+            self._submit_more(executor)
+            if not self.futures:
+                time.sleep(_HELD_POLL_S)  # every case left is held by another run
+                continue
+            # Wake now and then even when nothing finished: the running count moves, and Ctrl-C lands.
+            done, _ = cf.wait(self.futures, timeout=_PROGRESS_REFRESH_S, return_when=cf.FIRST_COMPLETED)
+            for future in done:
+                p = self.futures.pop(future)
+                _record(p, future, self.versions, self.summary)
+                self.claims.pop(p.case.name).release()
+                self.bar.update(1)
+            if self.progress:
+                self.bar.set_postfix({"running": _running(executor, self.workers, len(self.futures)), "failed": len(self.summary.failed)})
+
+    def _submit_more(self, executor: cf.Executor) -> None:
+        held = []
+        while self.queue and len(self.futures) < self.in_flight:
+            p = self.queue.popleft()
+            if self._done_elsewhere(p):
+                continue
+            got = runlock.try_claim(p.path)
+            if isinstance(got, runlock.Holder):
+                if p.case.name not in self.told:
+                    self.told.add(p.case.name)
+                    self.notify(f"note: case {p.case.name} is being computed by {got}; waiting for it")
+                held.append(p)
+                continue
+            if got.stale is not None:
+                self.notify(f"note: case {p.case.name}: taking over the claim left by {got.stale}, which is no longer running")
+            if self._done_elsewhere(p):  # finished by another run just before we claimed it
+                got.release()
+                continue
+            self.claims[p.case.name] = got
+            self.futures[executor.submit(execute_case, p.payload())] = p
+        self.queue.extend(held)
+
+    def _done_elsewhere(self, p: PlannedCase) -> bool:
+        """True (and noted) when another run has written this case's result since this run began
+        (or, without --force, a whole successful one at any time)."""
+        try:
+            record = read_result(p.path)
+            fresh = p.path.stat().st_mtime_ns >= self.started_ns
+        except (ResultsError, OSError):
+            return False
+        if record.get("hash") != p.digest or not (fresh or (not self.force and record.get("status") == "ok")):
+            return False
+        if record.get("status") == "ok":
+            if finished_digest(p.path) != p.digest:  # its arrays are missing or damaged
+                return False
+            self.summary.elsewhere.append(p.case.name)
+        else:
+            self.summary.failed[p.case.name] = f"{record.get('error', 'failed')} (in another run)"
+        self.bar.update(1)
+        return True
+
+    def close(self) -> None:
+        for claim in self.claims.values():
+            claim.release()
+        self.claims.clear()
+        self.bar.close()
+
+
+def _running(executor: cf.Executor, workers: int, pending_count: int) -> int:
     count = getattr(executor, "running_count", None)
-    return count() if callable(count) else min(workers, pending)
+    return count() if callable(count) else min(workers, pending_count)
 
 
 def _record(p: PlannedCase, future: cf.Future, versions: dict[str, str], summary: RunSummary) -> None:
@@ -218,10 +382,10 @@ def _record(p: PlannedCase, future: cf.Future, versions: dict[str, str], summary
     try:
         metrics, arrays = future.result()
     except Exception as exc:  # noqa: BLE001 - one failing case must not stop the others
-        error = str(exc) if isinstance(exc, SdmtoolError) else "".join(traceback.format_exception_only(exc)).strip()
-        record.update(status="failed", error=error)
+        message = case_message(exc, p.case.name, p.path)
+        record.update(status="failed", error=message, exception=exception_record(exc))
         write_result(p.path, record, {})
-        summary.failed[p.case.name] = error
+        summary.failed[p.case.name] = message
     else:
         record.update(status="ok", metrics=metrics)
         write_result(p.path, record, arrays)
@@ -230,22 +394,19 @@ def _record(p: PlannedCase, future: cf.Future, versions: dict[str, str], summary
 
 
 def describe(planned: list[PlannedCase]) -> list[dict[str, Any]]:
-    """What `--dry-run` prints: per case its vector and address bits, items and a memory footprint estimate."""
+    """What `--dry-run` prints: per case its vector and address bits, items and its estimated peak memory."""
     from sdmtool.experiments.setup import build_codec, run_index, vector_bits
 
     rows = []
     for p in planned:
         case = p.case
         row: dict[str, Any] = {"case": case.name, "protocol": case.protocol.name}
+        size = estimate(p)
         if case.encoding is not None and p.dataset_path is not None:
             codec = build_codec(case)
             dataset = cached_dataset(p.dataset_path)
             learn = dataset.sequences[run_index(dataset, case.dataset.learn, "dataset.learn")]
-            items = len(learn.fields["log_time_ns"])
-            locations = case.memory.n_locations if case.memory.placement == "uniform" else items * case.memory.copies
             address_bits = len(codec.address_selection) * (1 if codec.storage_kind == "bits" else np.dtype(codec.number_dtype).itemsize * 8)
-            cell_bits = {"bits": 1, "counters": 8, "numbers": 8 * np.dtype(codec.number_dtype or np.float64).itemsize}[case.storage]
-            footprint = locations * (address_bits + codec.width * cell_bits) / 8
             row.update(
                 encoding=case.encoding.name,
                 storage=case.storage,
@@ -253,9 +414,8 @@ def describe(planned: list[PlannedCase]) -> list[dict[str, Any]]:
                 radius=case.memory.radius,
                 vector_bits=vector_bits(codec),
                 address_bits=int(address_bits),
-                items=items,
-                hard_locations=int(locations),
-                footprint_mb=round(footprint / 1e6, 2),
+                items=len(learn.fields["log_time_ns"]),
             )
+        row.update(hard_locations=size.hard_locations, footprint_mb=round(size.total / 2**20, 1))
         rows.append(row)
     return rows

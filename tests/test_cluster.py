@@ -181,7 +181,7 @@ def test_cli_failing_case_is_recorded_and_the_rest_finish(tmp_path, data_dir, sc
                                        "-q", "--scheduler", scheduler_address])
     assert result.exit_code == 1, result.output
     assert "2 ran, 0 already done, 2 failed" in result.output
-    assert "failed: arm_encoding=nbc: records lack field(s) grip" in result.output
+    assert "error: case arm_encoding=nbc: records lack field(s) grip" in result.output
     failed = json.loads((tmp_path / "r" / "mini" / "arm_encoding=nbc.json").read_text())
     assert failed["status"] == "failed" and "grip" in failed["error"]
     assert json.loads((tmp_path / "r" / "mini" / "nav_encoding=nbc.json").read_text())["status"] == "ok"

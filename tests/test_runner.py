@@ -163,9 +163,13 @@ def test_a_failing_case_is_recorded_and_the_rest_go_on(tmp_path, data_dir, monke
     result = CliRunner().invoke(main, ["run", str(write_recipe(tmp_path, data_dir)), "--out", str(tmp_path / "r"), "-j", "1", "-q"])
     assert result.exit_code == 1
     assert "2 ran, 0 already done, 2 failed" in result.output
-    assert "ValueError: the arm protocol broke" in result.output
+    # One line per failed case in the tool's words; the exception's class and traceback go to the file.
+    assert "error: case arm_encoding=nbc: stopped by an unexpected error inside sdmtool (the arm protocol broke)" in result.output
+    assert "ValueError" not in result.output and "Traceback" not in result.output
     failed = json.loads((tmp_path / "r" / "mini" / "arm_encoding=nbc.json").read_text())
     assert failed["status"] == "failed" and "arm protocol broke" in failed["error"]
+    assert failed["exception"]["type"] == "builtins.ValueError"
+    assert "Traceback" in failed["exception"]["traceback"] and "in broken" in failed["exception"]["traceback"]
 
 
 def test_cli_run_dry_run_and_summary(tmp_path, data_dir):
@@ -229,10 +233,12 @@ def test_report_refuses_unknown_format_and_empty_results(tmp_path, data_dir):
     # A folder holding only a failed case has nothing to report: refused, nothing written.
     failed = tmp_path / "failed"
     (failed / "x").mkdir(parents=True)
+    from sdmtool.results import write_result
+
     record = json.loads(next((tmp_path / "r").rglob("*.json")).read_text())
     record.update(status="failed", error="boom")
     record.pop("metrics")
-    (failed / "x" / "c.json").write_text(json.dumps(record))
+    write_result(failed / "x" / "c.json", record, {})
     empty = cli.invoke(main, ["report", str(failed), "--out", str(tmp_path / "rep2")])
     assert empty.exit_code == 1 and "no successful" in empty.output
     assert not (tmp_path / "rep2").exists()

@@ -1,0 +1,335 @@
+"""How much memory a case needs at its peak, how much the machine (or a cluster worker) has, and
+how many cases fit at once.
+
+The estimate follows what the protocols allocate (docs/reliability.md lists every term): the hard
+locations (addresses, contents, write counts; Randomised Reallocation grows its arrays by 1.5x and
+copies them while growing, and navigation builds the next test run's memory while the previous
+one is still held), the scan buffers (a batch of SCAN_BATCH distance rows, the distance-query
+block and its copies), the encoded runs, the dataset itself and the process (Python, numpy,
+numba's compiled kernels). With Randomised Reallocation the number of hard locations is bounded
+by items learnt x copies (each datum gets `copies` locations of its own), capped by
+`memory.n_locations` when set; the estimate uses that bound.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sdmtool.dataset import Dataset
+from sdmtool.errors import DatasetError, RecipeError, UsageError
+from sdmtool.recipe import Case
+
+# RSS of a worker process after importing sdmtool and compiling the kernels of a small case:
+# 195 MiB measured (numba 0.6x, numpy 2.x, x86-64); rounded up.
+PROCESS_BYTES = 256 * 2**20
+SCAN_BATCH = 64  # sdmtool.memory.sdm.SCAN_BATCH: distance rows scanned at once
+_GROWTH_PEAK = 2.5  # reallocation: capacity up to 1.5x the rows, plus the old arrays while copying
+_GROWN = 1.5  # reallocation: a finished memory's capacity, at most 1.5x its rows
+_UNIFORM_ACTIVE = 0.1  # uniform placement: a read is assumed to activate at most 10 % of the locations
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """The estimated peak memory of one case, in bytes, by part, and the recipe key that drives it."""
+
+    case: str
+    parts: dict[str, int]
+    lower: str
+    hard_locations: int = 0
+
+    @property
+    def total(self) -> int:
+        return sum(self.parts.values())
+
+    def describe(self) -> str:
+        big = sorted(((v, k) for k, v in self.parts.items() if v), reverse=True)[:3]
+        return f"about {format_bytes(self.total)} ({', '.join(f'{k} {format_bytes(v)}' for v, k in big)})"
+
+
+@dataclass(frozen=True)
+class Available:
+    """Memory that a new process may use: bytes, and where the figure comes from."""
+
+    bytes: int
+    source: str
+
+    def __str__(self) -> str:
+        return f"{format_bytes(self.bytes)} ({self.source})"
+
+
+@dataclass
+class _Parts:
+    parts: dict[str, float] = field(default_factory=dict)
+
+    def add(self, name: str, nbytes: float) -> None:
+        self.parts[name] = self.parts.get(name, 0.0) + max(0.0, float(nbytes))
+
+    def rounded(self) -> dict[str, int]:
+        return {k: int(math.ceil(v)) for k, v in self.parts.items()}
+
+
+def format_bytes(n: float) -> str:
+    for unit, scale in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{int(n)} B"
+
+
+# ------------------------------------------------------------------------------- estimates
+
+
+def estimate(case: Case, dataset: Dataset | None) -> Footprint:
+    """The case's estimated peak memory (see the module docstring)."""
+    if case.protocol.name == "theory-activation":
+        return _theory(case)
+    if dataset is None:
+        raise ValueError(f"case {case.name}: protocol {case.protocol.name} needs its dataset for an estimate")
+    return _replay(case, dataset)
+
+
+def _row_bytes(storage: str, address_width: int, item_width: int, number_itemsize: int) -> int:
+    """Bytes per hard location: address row, contents row and write count, as the SDM stores them."""
+    if storage == "numbers":
+        return address_width * number_itemsize + item_width * number_itemsize + 8
+    contents = (item_width + 7) // 8 if storage == "bits" else item_width  # bits packed, int8 counters
+    return (address_width + 63) // 64 * 8 + contents + 8
+
+
+def _replay(case: Case, dataset: Dataset) -> Footprint:
+    """Navigation replay and manipulation closed loop: one learning run, test (and start) runs."""
+    from sdmtool.experiments.setup import build_codec, pick_runs, run_index
+
+    codec = build_codec(case)
+    m, proto = case.memory, case.protocol
+    try:
+        learn, tests = pick_runs(dataset, case)
+    except DatasetError:  # no test run: the case fails when it runs; its learning run still counts
+        learn, tests = run_index(dataset, case.dataset.learn, "dataset.learn"), []
+    extra = [run_index(dataset, r, "protocol.starts") for r in proto.starts]
+    extra += [run_index(dataset, r, "protocol.unknown") for r in proto.unknown]
+    frames = [len(s.fields["log_time_ns"]) for s in dataset.sequences]
+    items = frames[learn]
+    itemsize = np.dtype(codec.number_dtype).itemsize if codec.number_dtype is not None else 1
+    width, address_width = int(codec.width), len(codec.address_selection)
+    row = _row_bytes(case.storage, address_width, width, itemsize)
+
+    if m.placement == "uniform":
+        n = int(m.n_locations or 0)
+        peak, held, lower = n, n, f"memory.n_locations (now {n})"
+    else:
+        n = items * m.copies if m.n_locations is None else min(items * m.copies, m.n_locations)
+        peak, held = _GROWTH_PEAK * n, _GROWN * n
+        lower = f"memory.copies (now {m.copies}) or cap memory.n_locations"
+    # Navigation builds the next test run's memory while the previous one is still referenced.
+    alive_before = held if case.protocol.name == "navigation-replay" and len(tests) > 1 else 0
+
+    parts = _Parts()
+    parts.add("hard locations", row * (peak + alive_before))
+    queries = min(proto.queries, sum(frames[t] for t in tests))
+    rows_at_once = max(SCAN_BATCH, 3 * queries, 2 * m.calibration_frames)
+    parts.add("scan buffers", 8 * n * rows_at_once)
+    if case.storage == "numbers":  # a numbers read averages the activated rows in float64
+        active = n if m.placement == "reallocation" else _UNIFORM_ACTIVE * n
+        parts.add("scan buffers", active * width * 8)
+    # Encoded runs (vectors of `width` elements) with the encoder's temporaries and the recalls.
+    encoded = items + sum(frames[t] for t in {*tests, *extra})
+    parts.add("encoded runs", 4 * encoded * width * itemsize)
+    parts.add("dataset", sum(a.nbytes for s in dataset.sequences for a in s.fields.values()))
+    parts.add("process", PROCESS_BYTES)
+    return _dominant(case, parts, lower, n)
+
+
+def _theory(case: Case) -> Footprint:
+    """Theory check: per address width D, N uniform bit locations scanned by `queries` cues."""
+    p = case.protocol
+    n, q = p.n_locations, p.queries
+    hard = [_row_bytes("bits", d, d, 1) * n for d in p.dimensions]
+    # the distance blocks and their concatenation (int64), the comparison with a radius, the cues
+    scan = [2 * 8 * q * n + q * n + q * d for d in p.dimensions]
+    # The previous width's memory and distances are still held while the next ones are made.
+    two = sorted(range(len(hard)), key=lambda i: hard[i] + scan[i], reverse=True)[:2]
+    parts = _Parts()
+    parts.add("hard locations", sum(hard[i] for i in two))
+    parts.add("scan buffers", sum(scan[i] for i in two))
+    parts.add("process", PROCESS_BYTES)
+    return _dominant(case, parts, f"protocol.n_locations (now {n}) or protocol.dimensions", n)
+
+
+def _dominant(case: Case, parts: _Parts, memory_key: str, n: int) -> Footprint:
+    """Name the recipe key to lower: the memory's size when locations and scans dominate, else the data."""
+    rounded = parts.rounded()
+    memory = rounded.get("hard locations", 0) + rounded.get("scan buffers", 0)
+    data = rounded.get("encoded runs", 0) + rounded.get("dataset", 0)
+    if memory >= data:
+        lower = memory_key
+    else:
+        lower = "the dataset's runs (fewer or shorter ones)" + (", or layout.image_size" if case.layout and case.layout.preset == "navigation" else "")
+    return Footprint(case.name, rounded, lower, int(n))
+
+
+# ------------------------------------------------------------------------------- available
+
+
+def available_memory() -> Available | None:
+    """What a new process may use: MemAvailable, or less where a cgroup limit leaves less.
+
+    None where neither can be read (not Linux): then nothing is checked.
+    """
+    found = []
+    mem = _meminfo_available()
+    if mem is not None:
+        found.append(Available(mem, "MemAvailable"))
+    cg = _cgroup_available()
+    if cg is not None:
+        found.append(Available(cg, "cgroup memory limit"))
+    if not found:
+        try:
+            return Available(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "free physical memory")
+        except (ValueError, OSError, AttributeError):
+            return None
+    return min(found, key=lambda a: a.bytes)
+
+
+def _meminfo_available() -> int | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+_NO_LIMIT = 2**60  # cgroup v1 writes a huge number for "no limit"
+
+
+def _cgroup_available(root: Path = Path("/sys/fs/cgroup"), proc: Path = Path("/proc/self/cgroup")) -> int | None:
+    """The least room left under any memory limit of this process's cgroups (v1 or v2), their
+    reclaimable page cache counted as free; None without a limit."""
+    try:
+        lines = proc.read_text().splitlines()
+    except OSError:
+        return None
+    best = None
+    for line in lines:
+        hierarchy, _, rest = line.partition(":")
+        controllers, _, path = rest.partition(":")
+        if hierarchy == "0" and controllers == "":
+            base = root if (root / "cgroup.controllers").exists() else root / "unified"
+            names = ("memory.max", "memory.current", "inactive_file")
+        elif "memory" in controllers.split(","):
+            base = root / "memory"
+            names = ("memory.limit_in_bytes", "memory.usage_in_bytes", "total_inactive_file")
+        else:
+            continue
+        for folder in _cgroup_folders(base, path):
+            room = _room(folder, *names)
+            if room is not None and (best is None or room < best):
+                best = room
+    return best
+
+
+def _cgroup_folders(base: Path, path: str) -> list[Path]:
+    """The process's cgroup folder and its ancestors (limits of a parent apply too). Inside a
+    container the process's path may not exist under the mount; its root is then the cgroup."""
+    here = base / path.lstrip("/")
+    if not here.is_dir():
+        return [base] if base.is_dir() else []
+    folders = [here]
+    while here != base and base in here.parents:
+        here = here.parent
+        folders.append(here)
+    return folders
+
+
+def _room(folder: Path, limit_name: str, usage_name: str, inactive_name: str) -> int | None:
+    try:
+        text = (folder / limit_name).read_text().strip()
+        if text == "max" or int(text) >= _NO_LIMIT:
+            return None
+        limit = int(text)
+        usage = int((folder / usage_name).read_text().strip())
+    except (OSError, ValueError):
+        return None
+    inactive = 0
+    try:
+        for line in (folder / "memory.stat").read_text().splitlines():
+            key, _, value = line.partition(" ")
+            if key == inactive_name:
+                inactive = int(value)
+    except (OSError, ValueError):
+        pass
+    return max(0, limit - max(0, usage - inactive))
+
+
+# ------------------------------------------------------------------------------------ fitting
+
+
+def _largest_together(footprints: list[Footprint], count: int) -> int:
+    return sum(sorted((f.total for f in footprints), reverse=True)[:count])
+
+
+def too_big(footprints: list[Footprint], room: int, where: str, fix: str = "") -> RecipeError | None:
+    """A RecipeError naming every case that cannot run even alone within `room` bytes, else None."""
+    over = [f for f in footprints if f.total > room]
+    if not over:
+        return None
+    lines = [f"case {f.case} needs {f.describe()} but {where}; lower {f.lower}{fix}" for f in over]
+    if len(lines) == 1:
+        return RecipeError(lines[0])
+    return RecipeError(f"{len(lines)} cases do not fit in memory\n  " + "\n  ".join(lines))
+
+
+def fitting_jobs(footprints: list[Footprint], available: Available | None, cpus: int, jobs: int | None = None) -> int:
+    """How many cases to run at once: `jobs` if the largest that many fit together, else an error;
+    with no `jobs`, as many as fit (at most `cpus` and the number of cases, at least 1).
+
+    A case too big to run even alone is a RecipeError naming it, its footprint, what is available
+    and what to lower; `jobs` too high is a UsageError saying how many fit.
+    """
+    n = len(footprints)
+    if available is None or n == 0:
+        return max(1, min(jobs or cpus, max(n, 1)))
+    if (err := too_big(footprints, available.bytes, f"{available} is available")) is not None:
+        raise err
+    fit = max(k for k in range(1, n + 1) if _largest_together(footprints, k) <= available.bytes)
+    if jobs is None:
+        return max(1, min(fit, cpus, n))
+    if jobs > fit:
+        need = _largest_together(footprints, min(jobs, n))
+        raise UsageError(
+            f"--jobs {jobs}: the {min(jobs, n)} largest cases at once need about {format_bytes(need)} "
+            f"but {available} is available; lower --jobs to {fit} (or leave it out: it defaults to what fits)"
+        )
+    return jobs
+
+
+@dataclass(frozen=True)
+class WorkerMemory:
+    """A cluster worker: its name, how many cases it runs at once, and the bytes it may use."""
+
+    name: str
+    threads: int
+    bytes: int
+    source: str
+
+
+def check_workers(footprints: list[Footprint], workers: list[WorkerMemory]) -> None:
+    """Every worker must hold the largest case, and as many of the largest as it runs at once."""
+    for w in workers:
+        where = f"worker {w.name} may use {format_bytes(w.bytes)} ({w.source})"
+        fix = ", or start workers with more memory (dask worker --memory-limit)"
+        if (err := too_big(footprints, w.bytes, where, fix)) is not None:
+            raise err
+        together = min(w.threads, len(footprints))
+        if together > 1 and (need := _largest_together(footprints, together)) > w.bytes:
+            raise RecipeError(
+                f"worker {w.name} runs {w.threads} cases at once and the {together} largest need about "
+                f"{format_bytes(need)}, but it may use {format_bytes(w.bytes)} ({w.source}); start workers "
+                "with fewer threads (dask worker --nthreads 1) or more memory (--memory-limit)"
+            )
