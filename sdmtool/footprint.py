@@ -30,7 +30,7 @@ PROCESS_BYTES = 256 * 2**20
 SCAN_BATCH = 64  # sdmtool.memory.sdm.SCAN_BATCH: distance rows scanned at once
 _GROWTH_PEAK = 2.5  # reallocation: capacity up to 1.5x the rows, plus the old arrays while copying
 _GROWN = 1.5  # reallocation: a finished memory's capacity, at most 1.5x its rows
-_UNIFORM_ACTIVE = 0.1  # uniform placement: a read is assumed to activate at most 10 % of the locations
+_ACTIVATION_BYTES = 40  # per location and access: the radius test, the activated indices, their order
 
 
 @dataclass(frozen=True)
@@ -76,7 +76,8 @@ class _Parts:
 def format_bytes(n: float) -> str:
     for unit, scale in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
         if n >= scale:
-            return f"{n / scale:.3g} {unit}"
+            value = n / scale
+            return f"{value:.{2 if value < 10 else 1 if value < 100 else 0}f} {unit}"
     return f"{int(n)} B"
 
 
@@ -131,11 +132,14 @@ def _replay(case: Case, dataset: Dataset) -> Footprint:
     parts = _Parts()
     parts.add("hard locations", row * (peak + alive_before))
     queries = min(proto.queries, sum(frames[t] for t in tests))
-    rows_at_once = max(SCAN_BATCH, 3 * queries, 2 * m.calibration_frames)
-    parts.add("scan buffers", 8 * n * rows_at_once)
-    if case.storage == "numbers":  # a numbers read averages the activated rows in float64
-        active = n if m.placement == "reallocation" else _UNIFORM_ACTIVE * n
-        parts.add("scan buffers", active * width * 8)
+    # Distance rows held at once: a batch and the next one (reads; uniform writes), the distance
+    # queries with their float64 and partitioned copies, the calibration frames; 8 bytes each.
+    rows_at_once = max(2 * SCAN_BATCH, 3 * queries, 2 * m.calibration_frames)
+    parts.add("scan buffers", n * (8 * rows_at_once + _ACTIVATION_BYTES))
+    if case.storage == "numbers":
+        # A numbers write blends every activated row in float64 (old rows, difference, scaled, sum):
+        # a radius may activate them all (a dynamic radius over uniform locations does).
+        parts.add("scan buffers", 4 * n * width * 8)
     # Encoded runs (vectors of `width` elements) with the encoder's temporaries and the recalls.
     encoded = items + sum(frames[t] for t in {*tests, *extra})
     parts.add("encoded runs", 4 * encoded * width * itemsize)

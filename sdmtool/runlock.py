@@ -30,12 +30,15 @@ class Holder:
 
     pid: int | None
     host: str
-    started: str
+    since: str
 
     def __str__(self) -> str:
         if self.pid is None:
             return "another run"
-        return f"run pid {self.pid} on {self.host} (started {self.started})"
+        return f"run pid {self.pid} on {self.host} (claimed at {self.since})"
+
+    def who(self) -> str:
+        return "another run" if self.pid is None else f"run pid {self.pid} on {self.host}"
 
 
 @dataclass
@@ -60,8 +63,8 @@ def lock_path(result: Path) -> Path:
 
 
 def _me() -> bytes:
-    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    return json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": started}).encode()
+    since = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    return json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": since}).encode()
 
 
 def _read(fd: int) -> Holder | None:
@@ -73,7 +76,7 @@ def _read(fd: int) -> Holder | None:
         return None
     try:
         info = json.loads(raw)
-        return Holder(int(info["pid"]), str(info["host"]), str(info["started"]))
+        return Holder(int(info["pid"]), str(info["host"]), str(info["since"]))
     except (ValueError, KeyError, TypeError):
         return Holder(None, "", "")
 

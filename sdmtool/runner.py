@@ -298,7 +298,7 @@ class _Sweep:
         self.versions = package_versions()
         self.claims: dict[str, runlock.Claim] = {}
         self.futures: dict[cf.Future, PlannedCase] = {}
-        self.told: set[str] = set()
+        self.told: set[tuple[int | None, str]] = set()
         self.progress = progress
         self.bar = tqdm(total=len(todo), desc="cases", unit="case", disable=not progress, leave=False)
 
@@ -326,9 +326,10 @@ class _Sweep:
                 continue
             got = runlock.try_claim(p.path)
             if isinstance(got, runlock.Holder):
-                if p.case.name not in self.told:
-                    self.told.add(p.case.name)
-                    self.notify(f"note: case {p.case.name} is being computed by {got}; waiting for it")
+                if (got.pid, got.host) not in self.told:  # once per other run
+                    self.told.add((got.pid, got.host))
+                    self.notify(f"note: {got.who()} is computing cases in {p.path.parent} too (case {p.case.name} first); "
+                                "this run computes the others and waits for its cases")
                 held.append(p)
                 continue
             if got.stale is not None:
