@@ -1,16 +1,42 @@
 """Writers that never leave half a file: write beside the target under a temporary name, flush it to
 disk, rename. A failure at any step (disk full, a read-only folder, an interrupt) removes the
 temporary file and leaves the previous file at the target as it was.
+
+`signals_held` keeps Ctrl-C and SIGTERM from landing in the middle of a swap or a clean-up (they are
+delivered when it ends), so an interrupt is always followed by a finished clean-up.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import tempfile
+import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import BinaryIO
+
+_HELD = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def signals_held() -> Iterator[None]:
+    """Run the block without interruption by SIGINT or SIGTERM; one that arrives meanwhile is
+    delivered (to the handler in place before) when the block ends. Outside the main thread,
+    where Python runs no signal handlers, it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    arrived: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, _frame: arrived.append(signum)) for s in _HELD}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        for signum in dict.fromkeys(arrived):
+            signal.raise_signal(signum)
 
 
 def _temporary(path: Path) -> tuple[int, str]:
@@ -39,7 +65,8 @@ def _staged(path: Path) -> Iterator[tuple[BinaryIO, str]]:
             f.flush()
             os.fsync(f.fileno())  # a full disk may only say so here, before the rename
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        with signals_held():
+            Path(tmp).unlink(missing_ok=True)
         raise
 
 
@@ -52,11 +79,12 @@ def atomic_open(path: Path) -> Iterator[BinaryIO]:
     """
     with _staged(path) as (f, tmp):
         yield f
-    try:
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with signals_held():
+        try:
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
 
 def write_together(files: Sequence[tuple[Path, bytes]]) -> None:
@@ -68,11 +96,13 @@ def write_together(files: Sequence[tuple[Path, bytes]]) -> None:
             with _staged(path) as (f, tmp):
                 f.write(data)
             staged.append((tmp, path))
-        while staged:
-            tmp, path = staged[0]
-            os.replace(tmp, path)
-            staged.pop(0)
+        with signals_held():
+            while staged:
+                tmp, path = staged[0]
+                os.replace(tmp, path)
+                staged.pop(0)
     except BaseException:
-        for tmp, _ in staged:
-            Path(tmp).unlink(missing_ok=True)
+        with signals_held():
+            for tmp, _ in staged:
+                Path(tmp).unlink(missing_ok=True)
         raise

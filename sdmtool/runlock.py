@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from sdmtool.atomic import signals_held
 from sdmtool.errors import ResultsError
 
 
@@ -52,10 +53,11 @@ class Claim:
     def release(self) -> None:
         if self.fd < 0:
             return
-        with contextlib.suppress(OSError):
-            self.path.unlink()  # removed while still locked: no one can lock it in between
-        os.close(self.fd)
-        self.fd = -1
+        with signals_held():
+            with contextlib.suppress(OSError):
+                self.path.unlink()  # removed while still locked: no one can lock it in between
+            os.close(self.fd)
+            self.fd = -1
 
 
 def lock_path(result: Path) -> Path:

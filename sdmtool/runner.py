@@ -31,6 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sdmtool import footprint, runlock
+from sdmtool.atomic import signals_held
 from sdmtool.dataset import Dataset, load_dataset
 from sdmtool.errors import DatasetError, RecipeError, ResultsError, SdmtoolError
 from sdmtool.failures import case_message, exception_record, keep_traceback
@@ -324,7 +325,10 @@ class _Sweep:
             p = self.queue.popleft()
             if self._done_elsewhere(p):
                 continue
-            got = runlock.try_claim(p.path)
+            with signals_held():  # a claim taken is always a claim kept track of (and released)
+                got = runlock.try_claim(p.path)
+                if isinstance(got, runlock.Claim):
+                    self.claims[p.case.name] = got
             if isinstance(got, runlock.Holder):
                 if (got.pid, got.host) not in self.told:  # once per other run
                     self.told.add((got.pid, got.host))
@@ -335,9 +339,8 @@ class _Sweep:
             if got.stale is not None:
                 self.notify(f"note: case {p.case.name}: taking over the claim left by {got.stale}, which is no longer running")
             if self._done_elsewhere(p):  # finished by another run just before we claimed it
-                got.release()
+                self.claims.pop(p.case.name).release()
                 continue
-            self.claims[p.case.name] = got
             self.futures[executor.submit(execute_case, p.payload())] = p
         self.queue.extend(held)
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sdmtool.atomic import signals_held
 from sdmtool.dataset.model import KINDS, UNITS, Dataset, Sequence, check_fields, content_sha256
 from sdmtool.errors import DatasetError
 
@@ -37,6 +38,14 @@ def check_output_free(out: Path, force: bool) -> None:
     if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
         why = "is not a folder" if not parent.is_dir() else "is not writable"
         raise DatasetError(f"{out}: cannot write there ({parent} {why}); expected a path in a writable folder")
+
+
+def _write_file(path: Path, write) -> None:  # noqa: ANN001 - write(file) fills the open file
+    """Write a new file and flush it to disk, so a full disk says so before the folder swap."""
+    with open(path, "xb") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def save_dataset(dataset: Dataset, out: Path | str, *, force: bool = False) -> Path:
@@ -69,19 +78,21 @@ def save_dataset(dataset: Dataset, out: Path | str, *, force: bool = False) -> P
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp.mkdir()
         arrays = {_key(k, n): a for k, s in enumerate(dataset.sequences) for n, a in s.fields.items()}
-        np.savez(tmp / ARRAYS, **arrays)
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, default=str) + "\n")
-        if out.exists():
-            out.rename(old)
-        tmp.rename(out)
+        _write_file(tmp / ARRAYS, lambda f: np.savez(f, **arrays))
+        _write_file(tmp / MANIFEST, lambda f: f.write((json.dumps(manifest, indent=2, default=str) + "\n").encode()))
+        with signals_held():  # the swap and the removal of the old copy are never cut short
+            if out.exists():
+                out.rename(old)
+            tmp.rename(out)
+            shutil.rmtree(old, ignore_errors=True)
     except BaseException as err:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if old.exists() and not out.exists():
-            old.rename(out)
+        with signals_held():
+            shutil.rmtree(tmp, ignore_errors=True)
+            if old.exists() and not out.exists():
+                old.rename(out)
         if isinstance(err, OSError):
             raise DatasetError(f"{out}: cannot write there ({err.strerror or err})") from None
         raise
-    shutil.rmtree(old, ignore_errors=True)
     dataset.manifest, dataset.path = manifest, out
     return out
 

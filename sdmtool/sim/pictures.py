@@ -19,6 +19,7 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 
+from sdmtool.atomic import signals_held  # noqa: E402
 from sdmtool.errors import RecordingError  # noqa: E402
 from sdmtool.sim.pa10 import FIG4_LABELS, joint_positions  # noqa: E402
 
@@ -30,7 +31,7 @@ def _write_atomically(path: Path, writer: Callable[[Path], None]) -> Path:
         writer(tmp)
         os.replace(tmp, path)
     except BaseException as err:
-        with contextlib.suppress(OSError):
+        with signals_held(), contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)
         if isinstance(err, (OSError, cv2.error)):
             reason = err.strerror if isinstance(err, OSError) and err.strerror else str(err).strip().splitlines()[-1]

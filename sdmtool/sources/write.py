@@ -24,6 +24,7 @@ from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
+from sdmtool.atomic import signals_held
 from sdmtool.errors import RecordingError
 
 Format = Literal["rosbag2", "rosbag1", "mcap"]
@@ -287,15 +288,18 @@ def write_recording(
         try:
             built = staging / path.name
             _WRITERS[fmt](built, msgs, compress)
-            if path.exists():  # overwrite: move the old one aside first, drop it after the swap
-                path.rename(old)
-            built.rename(path)
+            with signals_held():  # an interrupt waits for the swap
+                if path.exists():  # overwrite: move the old one aside first, drop it after the swap
+                    path.rename(old)
+                built.rename(path)
         except BaseException:
-            if old.exists() and not path.exists():  # the swap failed: put the old recording back
-                old.rename(path)
+            with signals_held():
+                if old.exists() and not path.exists():  # the swap failed: put the old recording back
+                    old.rename(path)
             raise
         finally:
-            shutil.rmtree(staging, ignore_errors=True)
+            with signals_held():  # and the clean-up is never cut short
+                shutil.rmtree(staging, ignore_errors=True)
     except OSError as err:
         raise RecordingError(f"{path}: cannot write there ({err.strerror or err})") from None
     return path

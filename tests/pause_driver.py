@@ -1,0 +1,49 @@
+"""Run the sdmtool command line with one function made to pause at a known point, so that a test
+can send a real signal to a real process exactly there.
+
+    python pause_driver.py MODULE:NAME before|after N MARKER -- sdmtool arguments...
+
+On the N-th call of MODULE.NAME (before or after the call itself) the driver writes its pid to
+MARKER and sleeps; the test waits for MARKER, then signals the process.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import os
+import sys
+import time
+from pathlib import Path
+
+
+def pause_at(target: str, when: str, nth: int, marker: Path) -> None:
+    module_name, _, name = target.partition(":")
+    module = importlib.import_module(module_name)
+    original = getattr(module, name)
+    calls = [0]
+
+    def pause() -> None:
+        marker.write_text(str(os.getpid()))
+        time.sleep(120)
+
+    @functools.wraps(original)
+    def paused(*args, **kwargs):
+        calls[0] += 1
+        if calls[0] == nth and when == "before":
+            pause()
+        result = original(*args, **kwargs)
+        if calls[0] == nth and when == "after":
+            pause()
+        return result
+
+    setattr(module, name, paused)
+
+
+if __name__ == "__main__":
+    target, when, nth, marker, separator, *arguments = sys.argv[1:]
+    assert separator == "--" and when in {"before", "after"}
+    pause_at(target, when, int(nth), Path(marker))
+    from sdmtool.cli import main
+
+    main(arguments, prog_name="sdmtool")

@@ -1,0 +1,182 @@
+"""Real SIGINT and SIGTERM sent to real `sdmtool` processes in the middle of ingest, simulate, run
+and report: one line, exit 128 + signal, no temporary file or folder left, nothing half-written,
+the previous outputs as they were. `pause_driver.py` stops each command at a known point first."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from test_runner import write_recipe
+
+from sdmtool.cli import main
+from sdmtool.dataset import load_dataset
+
+DRIVER = Path(__file__).parent / "pause_driver.py"
+RECORDINGS = Path(__file__).parent.parent / "datasets" / "recordings" / "manipulation"
+SIGNALS = pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def leftovers(folder: Path) -> list[str]:
+    """Temporary files and folders of our writers, and claims: none may survive an interrupt."""
+    found = []
+    for p in folder.rglob("*"):
+        n = p.name
+        if n.endswith(".tmp") or n.endswith(".lock") or (n.startswith(".") and (".tmp-" in n or ".old-" in n)):
+            found.append(str(p))
+    return found
+
+
+def interrupted(tmp_path: Path, target: str, when: str, nth: int, args: list[str], signum: int) -> subprocess.CompletedProcess:
+    """Start the command, wait until it pauses at `target`, send `signum`, collect the outcome."""
+    marker = tmp_path / "paused"
+    marker.unlink(missing_ok=True)
+    proc = subprocess.Popen([sys.executable, str(DRIVER), target, when, str(nth), str(marker), "--", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not marker.exists():
+        if proc.poll() is not None:
+            out, err = proc.communicate()
+            pytest.fail(f"the command ended before it paused at {target}: {proc.returncode}\n{out}\n{err}")
+        assert time.monotonic() < deadline, "the command never paused"
+        time.sleep(0.05)
+    os.kill(proc.pid, signum)
+    try:
+        out, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    done.pid = proc.pid
+    return done
+
+
+def group_ends(pgid: int, timeout: float = 10.0) -> bool:
+    """True once no process of the command's own process group (its pool workers) is left."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def assert_stopped(done: subprocess.CompletedProcess, signum: int) -> None:
+    name = signal.Signals(signum).name
+    assert done.returncode == 128 + signum, (done.returncode, done.stderr)
+    assert "Traceback" not in done.stderr
+    errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
+    assert errors == [f"error: stopped by {name}; nothing half-written is left (what was finished is kept)"], done.stderr
+
+
+@SIGNALS
+def test_ingest(tmp_path, signum):
+    out = tmp_path / "datasets" / "arm"
+    inputs = [str(RECORDINGS / "pa10_learn"), str(RECORDINGS / "pa10_noisy.bag")]
+    first = CliRunner().invoke(main, ["ingest", inputs[0], "--kind", "manipulation", "--out", str(out)])
+    assert first.exit_code == 0, first.output
+    before = snapshot(out)
+    # Paused with the new arrays written in full in the temporary folder, before the swap.
+    done = interrupted(tmp_path, "os:fsync", "after", 1, ["ingest", *inputs, "--kind", "manipulation", "--out", str(out), "--force"], signum)
+    assert_stopped(done, signum)
+    assert leftovers(tmp_path) == [] and sorted(p.name for p in out.parent.iterdir()) == ["arm"]
+    assert snapshot(out) == before and len(load_dataset(out).sequences) == 1
+
+
+@SIGNALS
+def test_simulate(tmp_path, signum):
+    out = tmp_path / "recordings"
+    assert CliRunner().invoke(main, ["simulate", "manipulation", "--out", str(out)]).exit_code == 0
+    before = snapshot(out)
+    # Paused in the middle of writing the first recording into its staging folder.
+    done = interrupted(tmp_path, "sdmtool.sources.write:_complete", "before", 20, ["simulate", "manipulation", "--out", str(out), "--seed", "1", "--force"], signum)
+    assert_stopped(done, signum)
+    assert leftovers(tmp_path) == [] and snapshot(out) == before
+
+
+@SIGNALS
+def test_run_while_a_result_is_being_written(tmp_path, data_dir, signum):
+    recipe = write_recipe(tmp_path, data_dir)
+    out = tmp_path / "results"
+    assert CliRunner().invoke(main, ["run", str(recipe), "--out", str(out), "-q", "-j", "1"]).exit_code == 0
+    before = snapshot(out)
+    # Paused with the first case's arrays and JSON staged under temporary names, before the renames.
+    done = interrupted(tmp_path, "os:fsync", "after", 2, ["run", str(recipe), "--out", str(out), "-q", "-j", "1", "--force"], signum)
+    assert_stopped(done, signum)
+    assert leftovers(tmp_path) == [] and snapshot(out) == before
+
+
+@SIGNALS
+def test_run_while_a_case_computes_then_resume(tmp_path, data_dir, signum):
+    recipe = write_recipe(tmp_path, data_dir)
+    out = tmp_path / "results"
+    done = interrupted(tmp_path, "sdmtool.runner:_execute", "before", 2, ["run", str(recipe), "--out", str(out), "-q", "-j", "1"], signum)
+    assert_stopped(done, signum)
+    assert leftovers(tmp_path) == [] and len(list(out.rglob("*.json"))) == 1  # the finished case is kept
+    again = CliRunner().invoke(main, ["run", str(recipe), "--out", str(out), "-q", "-j", "1"])
+    assert again.exit_code == 0 and "3 ran, 1 already done" in again.output
+
+
+@SIGNALS
+def test_report(tmp_path, data_dir, signum):
+    recipe = write_recipe(tmp_path, data_dir)
+    results, reports = tmp_path / "results", tmp_path / "reports"
+    cli = CliRunner()
+    assert cli.invoke(main, ["run", str(recipe), "--out", str(results), "-q", "-j", "1"]).exit_code == 0
+    assert cli.invoke(main, ["report", str(results / "mini"), "--out", str(reports), "--no-plots"]).exit_code == 0
+    before = snapshot(reports)
+    # Paused with the third report file staged under a temporary name.
+    done = interrupted(tmp_path, "os:fsync", "after", 3, ["report", str(results / "mini"), "--out", str(reports), "--no-plots"], signum)
+    assert_stopped(done, signum)
+    assert leftovers(tmp_path) == [] and snapshot(reports) == before
+
+
+# One hard location of counters: every recall returns the same item, whose index never reaches the
+# trajectory's end, so each closed loop runs (practically) for ever.
+FOREVER = """
+name = "forever"
+[dataset]
+path = "{arm}"
+learn = "learn"
+test = ["noisy"]
+[layout]
+preset = "manipulation"
+[encoding]
+name = "nbc"
+[memory]
+storage = "counters"
+placement = "uniform"
+n_locations = 1
+radius = 0
+[protocol]
+name = "manipulation-closed-loop"
+max_steps = 1000000000
+[sweep]
+"memory.seed" = [1, 2]
+"""
+
+
+def test_run_on_a_process_pool_stops_its_workers_at_once(tmp_path, data_dir):
+    recipe = write_recipe(tmp_path, data_dir, FOREVER, "forever.toml")
+    # Paused in the client on its third wait for results: both workers are busy with endless cases.
+    done = interrupted(tmp_path, "concurrent.futures:wait", "before", 3, ["run", str(recipe), "--out", str(tmp_path / "r"), "-q", "-j", "2"], signal.SIGTERM)
+    try:
+        assert_stopped(done, signal.SIGTERM)
+        assert group_ends(done.pid), "a pool worker outlived the run"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(done.pid, signal.SIGKILL)
+    assert leftovers(tmp_path) == []
