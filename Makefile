@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 SDM := $(VENV)/bin/sdmtool
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint bench reproduce clean
+.PHONY: venv test lint bench fuzz reproduce clean
 
 venv: $(STAMP)
 
@@ -17,6 +17,13 @@ $(STAMP): pyproject.toml
 
 test: venv
 	$(PY) -m pytest
+
+# The long fuzz run: 50 times the inputs `make test` tries (about 14,000, some 10 minutes on two
+# cores), a fixed seed; it prints how many inputs of each kind were tried and how many broke a rule.
+FUZZ_SCALE ?= 50
+FUZZ_SEED ?= 0
+fuzz: venv
+	SDMTOOL_FUZZ_SCALE=$(FUZZ_SCALE) $(PY) -m pytest tests/fuzz -p no:cacheprovider --hypothesis-seed=$(FUZZ_SEED)
 
 lint: venv
 	$(VENV)/bin/ruff check .

@@ -207,17 +207,20 @@ def recipe_from_dict(raw: dict[str, Any], *, path: Path) -> Recipe:
     for vi, variant in enumerate(variants):
         variant = dict(variant)
         vname = variant.pop("name", None)
-        if len(variants) > 1 and not isinstance(vname, str):
+        if (len(variants) > 1 or vname is not None) and not isinstance(vname, str):
             problems.append(f"variant[{vi}].name: expected a string naming the variant, got {vname!r}")
             vname = f"v{vi}"
         merged = _deep_merge(base, variant)
         for point in grid:
             doc = copy.deepcopy(merged)
-            for dotted, value in point:
-                _set_dotted(doc, dotted, value)
             label = _case_name(vname, point) or name
-            doc = {"recipe": name, "name": label, **doc}
             n_cases += 1
+            clashes = [c for dotted, value in point if (c := _set_dotted(doc, dotted, value)) is not None]
+            for clash in clashes:
+                case_problems.setdefault(clash, []).append(label)
+            if clashes:
+                continue
+            doc = {"recipe": name, "name": label, **doc}
             try:
                 case = Case.model_validate(doc)
             except pydantic.ValidationError as exc:
@@ -300,12 +303,16 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _set_dotted(doc: dict[str, Any], dotted: str, value: Any) -> None:
+def _set_dotted(doc: dict[str, Any], dotted: str, value: Any) -> str | None:
+    """Set a swept key; a problem line if a key on its way holds a value rather than a table."""
     parts = dotted.split(".")
     node = doc
-    for part in parts[:-1]:
+    for k, part in enumerate(parts[:-1]):
         node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            return f"sweep.{dotted}: {'.'.join(parts[:k + 1])} is {node!r}, not a table, so it cannot be swept"
     node[parts[-1]] = value
+    return None
 
 
 def _case_name(variant: str | None, point: list[tuple[str, Any]]) -> str:

@@ -33,6 +33,7 @@ from tqdm import tqdm
 from sdmtool import footprint, runlock
 from sdmtool.atomic import signals_held
 from sdmtool.dataset import Dataset, load_dataset
+from sdmtool.dataset.store import MANIFEST
 from sdmtool.errors import DatasetError, RecipeError, ResultsError, SdmtoolError
 from sdmtool.failures import case_message, exception_record, keep_traceback
 from sdmtool.recipe import Case, Recipe
@@ -78,13 +79,21 @@ def plan(recipe: Recipe, out_dir: Path) -> list[PlannedCase]:
     for case in recipe.cases:
         ds_path = sha = None
         if case.dataset is not None:
-            ds_path = str(recipe.dataset_path(case))
+            try:
+                ds_path = str(recipe.dataset_path(case))
+                found = (Path(ds_path) / MANIFEST).is_file()
+            except (OSError, ValueError) as exc:  # a NUL byte, a name too long for the filesystem
+                problems.append(f"dataset.path: {case.dataset.path[:80]!r} is not a usable path ({exc}) (in case {case.name})")
+                continue
+            if not found:
+                problems.append(f"dataset.path: no dataset at {ds_path}; expected a folder written by `sdmtool ingest` (in case {case.name})")
+                continue
             sha = dataset_sha256(ds_path)
             problems += [f"{line} (in case {case.name})" for line in _missing_runs(case, cached_dataset(ds_path))]
         digest = _digest(case, sha)
         planned.append(PlannedCase(case, ds_path, sha, digest, result_path(out_dir, recipe.name, case.name)))
     if problems:
-        raise RecipeError(f"{recipe.path}: {len(problems)} problem(s) with the dataset's runs\n  " + "\n  ".join(problems))
+        raise RecipeError(f"{recipe.path}: {len(problems)} problem(s) with the datasets the recipe names\n  " + "\n  ".join(problems))
     return planned
 
 

@@ -98,6 +98,11 @@ def _number_dtype(layout: Layout, requested: Any) -> np.dtype:
     return dt
 
 
+# The widest item a codec makes: 2**26 elements (64 MiB per encoded item), 800 times the paper's
+# widest (82,024 bits); wider ones could not be stored in any memory anyway.
+MAX_ITEM_WIDTH = 2**26
+
+
 class Codec:
     """Item vectors of one layout under one encoding (see docs/ARCHITECTURE.md)."""
 
@@ -113,6 +118,11 @@ class Codec:
         for f in layout.fields:
             self.slices[f.name] = slice(start, start + self.codes[f.name].width)
             start += self.codes[f.name].width
+        if start > MAX_ITEM_WIDTH:  # refused before any array of that size is made
+            raise EncodingError(
+                f"items of layout {layout.name!r} would be {start:,} {'numbers' if encoding == 'arithmetic' else 'bits'} "
+                f"wide under {encoding}; at most {MAX_ITEM_WIDTH:,} fit (lower the image size or the field shapes)"
+            )
         self.width: int = start
         self.storage_kind: str = "numbers" if encoding == "arithmetic" else "bits"
         self.number_dtype = self.options["number_dtype"].type if encoding == "arithmetic" else None

@@ -89,7 +89,8 @@ class Field:
         if low > high:
             raise EncodingError(f"{where}: range must have low <= high, got [{low}, {high}]")
         if dt.kind != "f":
-            if low != int(low) or high != int(high) or low < lo_default or high > hi_default:
+            if (not (math.isfinite(low) and math.isfinite(high)) or low != int(low) or high != int(high)
+                    or low < lo_default or high > hi_default):
                 raise EncodingError(
                     f"{where}: range of a {self.dtype} field must be integers within "
                     f"[{lo_default}, {hi_default}], got [{low}, {high}]"
@@ -136,8 +137,14 @@ class Field:
                 f"field {self.name!r}: sum-code needs a finite range and a resolution, "
                 f"got range [{self.low}, {self.high}] and resolution {self.resolution}"
             )
+        levels = (self.high - self.low) / self.resolution
+        if not math.isfinite(levels) or levels > 2**26:  # as many bits as the widest item may have
+            raise EncodingError(
+                f"field {self.name!r}: sum-code of range [{self.low}, {self.high}] at resolution {self.resolution} "
+                f"needs {levels:.3g} bits per element; expected at most {2**26:,} (a coarser resolution)"
+            )
         # The small tolerance keeps 255 / (255 / 16) at 16 bits despite float rounding.
-        return max(1, math.ceil((self.high - self.low) / self.resolution - 1e-9))
+        return max(1, math.ceil(levels - 1e-9))
 
 
 @dataclass(frozen=True)
