@@ -184,6 +184,7 @@ def test_cli_failing_case_is_recorded_and_the_rest_finish(tmp_path, data_dir, sc
     assert "error: case arm_encoding=nbc: records lack field(s) grip" in result.output
     failed = json.loads((tmp_path / "r" / "mini" / "arm_encoding=nbc.json").read_text())
     assert failed["status"] == "failed" and "grip" in failed["error"]
+    assert "in encode" in failed["exception"]["traceback"]  # the worker's traceback, kept in the file
     assert json.loads((tmp_path / "r" / "mini" / "nav_encoding=nbc.json").read_text())["status"] == "ok"
 
 
@@ -308,3 +309,17 @@ def test_captured_returns_case_errors_as_values():
     assert cluster._captured(len, "abc") == (True, 3)
     ok, exc = cluster._captured(int, "not a number")
     assert ok is False and isinstance(exc, ValueError)
+
+
+def test_workers_memory_limits_are_checked_before_anything_is_submitted(tmp_path, data_dir, scheduler_address, monkeypatch):
+    from sdmtool import footprint
+    from sdmtool.errors import RecipeError
+
+    planned = runner.plan(load_recipe(recipe_file(tmp_path, data_dir)), tmp_path / "results")
+    line = cluster.check_memory(scheduler_address, planned)
+    assert line.startswith("memory: 2 worker(s), the smallest may use ") and "x 0.95); every case fits" in line
+    huge = footprint.Footprint("nav_encoding=nbc", {"hard locations": 2**50}, "memory.n_locations (now 9)")
+    monkeypatch.setattr(runner, "estimate", lambda p: huge)
+    with pytest.raises(RecipeError, match=r"case nav_encoding=nbc needs about 1024 TiB .* but worker \S+ may use .*its memory limit"):
+        runner.run_planned(planned, executor_factory=cluster.dask_executor_factory(scheduler_address, planned), progress=False)
+    assert not any(p.path.exists() for p in planned)  # refused before any case ran
