@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from faults import failing_writes
-from test_interrupts import leftovers, snapshot
-from test_runner import write_recipe
+from outputs import finished_report, finished_run, leftovers, snapshot
 
 from sdmtool.atomic import atomic_open, write_together
 from sdmtool.cli import main
@@ -51,10 +50,8 @@ def test_ingest(tmp_path, monkeypatch, error, says):
 
 @FAULTS
 def test_run(tmp_path, data_dir, monkeypatch, error, says):
-    recipe = write_recipe(tmp_path, data_dir)
-    out = tmp_path / "results"
+    recipe, out = finished_run(tmp_path, data_dir)
     cli = CliRunner()
-    assert cli.invoke(main, ["run", str(recipe), "--out", str(out), "-q", "-j", "1"]).exit_code == 0
     before = snapshot(out)
     failing_writes(monkeypatch, out, error, after_bytes=100)
     result = cli.invoke(main, ["run", str(recipe), "--out", str(out), "-q", "-j", "1", "--force"])
@@ -68,14 +65,10 @@ def test_run(tmp_path, data_dir, monkeypatch, error, says):
 
 @FAULTS
 def test_report(tmp_path, data_dir, monkeypatch, error, says):
-    recipe = write_recipe(tmp_path, data_dir)
-    results, reports = tmp_path / "results", tmp_path / "reports"
-    cli = CliRunner()
-    assert cli.invoke(main, ["run", str(recipe), "--out", str(results), "-q", "-j", "1"]).exit_code == 0
-    assert cli.invoke(main, ["report", str(results / "mini"), "--out", str(reports), "--no-plots"]).exit_code == 0
+    results, reports = finished_report(tmp_path, data_dir)
     before = snapshot(reports)
     failing_writes(monkeypatch, reports, error, after_bytes=10)
-    result = cli.invoke(main, ["report", str(results / "mini"), "--out", str(reports), "--no-plots"])
+    result = CliRunner().invoke(main, ["report", str(results), "--out", str(reports), "--no-plots"])
     assert result.exit_code == 1 and says in one_error(result.output)
     monkeypatch.undo()
     assert snapshot(reports) == before and leftovers(tmp_path) == []
@@ -140,9 +133,7 @@ def test_several_files_change_together_or_not_at_all(tmp_path, monkeypatch):
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders; the injected failures above cover it")
 def test_a_really_read_only_results_folder(tmp_path, data_dir):
-    recipe = write_recipe(tmp_path, data_dir)
-    out = tmp_path / "results"
-    assert CliRunner().invoke(main, ["run", str(recipe), "--out", str(out), "-q", "-j", "1"]).exit_code == 0
+    recipe, out = finished_run(tmp_path, data_dir)
     before = snapshot(out)
     for folder in [out, *out.iterdir()]:
         folder.chmod(0o555)

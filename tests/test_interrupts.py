@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from outputs import finished_report, finished_run, leftovers, snapshot
 from test_runner import write_recipe
 
 from sdmtool.cli import main
@@ -22,20 +23,6 @@ from sdmtool.dataset import load_dataset
 DRIVER = Path(__file__).parent / "pause_driver.py"
 RECORDINGS = Path(__file__).parent.parent / "datasets" / "recordings" / "manipulation"
 SIGNALS = pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-
-
-def snapshot(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
-def leftovers(folder: Path) -> list[str]:
-    """Temporary files and folders of our writers, and claims: none may survive an interrupt."""
-    found = []
-    for p in folder.rglob("*"):
-        n = p.name
-        if n.endswith(".tmp") or n.endswith(".lock") or (n.startswith(".") and (".tmp-" in n or ".old-" in n)):
-            found.append(str(p))
-    return found
 
 
 def interrupted(tmp_path: Path, target: str, when: str, nth: int, args: list[str], signum: int) -> subprocess.CompletedProcess:
@@ -109,9 +96,7 @@ def test_simulate(tmp_path, signum):
 
 @SIGNALS
 def test_run_while_a_result_is_being_written(tmp_path, data_dir, signum):
-    recipe = write_recipe(tmp_path, data_dir)
-    out = tmp_path / "results"
-    assert CliRunner().invoke(main, ["run", str(recipe), "--out", str(out), "-q", "-j", "1"]).exit_code == 0
+    recipe, out = finished_run(tmp_path, data_dir)
     before = snapshot(out)
     # Paused with the first case's arrays and JSON staged under temporary names, before the renames.
     done = interrupted(tmp_path, "os:fsync", "after", 2, ["run", str(recipe), "--out", str(out), "-q", "-j", "1", "--force"], signum)
@@ -132,14 +117,10 @@ def test_run_while_a_case_computes_then_resume(tmp_path, data_dir, signum):
 
 @SIGNALS
 def test_report(tmp_path, data_dir, signum):
-    recipe = write_recipe(tmp_path, data_dir)
-    results, reports = tmp_path / "results", tmp_path / "reports"
-    cli = CliRunner()
-    assert cli.invoke(main, ["run", str(recipe), "--out", str(results), "-q", "-j", "1"]).exit_code == 0
-    assert cli.invoke(main, ["report", str(results / "mini"), "--out", str(reports), "--no-plots"]).exit_code == 0
+    results, reports = finished_report(tmp_path, data_dir)
     before = snapshot(reports)
     # Paused with the third report file staged under a temporary name.
-    done = interrupted(tmp_path, "os:fsync", "after", 3, ["report", str(results / "mini"), "--out", str(reports), "--no-plots"], signum)
+    done = interrupted(tmp_path, "os:fsync", "after", 3, ["report", str(results), "--out", str(reports), "--no-plots"], signum)
     assert_stopped(done, signum)
     assert leftovers(tmp_path) == [] and snapshot(reports) == before
 

@@ -7,17 +7,10 @@ from __future__ import annotations
 import json
 
 from click.testing import CliRunner
-from test_runner import write_recipe
+from outputs import finished_run
 
 from sdmtool.cli import main
 from sdmtool.results import RESULT_SCHEMA, encode_result, read_result
-
-
-def finished_run(tmp_path, data_dir):
-    recipe = write_recipe(tmp_path, data_dir)
-    out = tmp_path / "results"
-    assert CliRunner().invoke(main, ["run", str(recipe), "--out", str(out), "-q", "-j", "1"]).exit_code == 0
-    return recipe, out, out / "mini"
 
 
 def report_error(folder, tmp_path) -> str:
@@ -28,7 +21,8 @@ def report_error(folder, tmp_path) -> str:
 
 
 def test_a_changed_figure_that_leaves_valid_json_is_refused_then_recomputed(tmp_path, data_dir):
-    recipe, out, folder = finished_run(tmp_path, data_dir)
+    recipe, out = finished_run(tmp_path, data_dir)
+    folder = out / "mini"
     path = folder / "nav_encoding=nbc.json"
     text = path.read_text()
     changed = text.replace('"errors": ', '"errors": 1', 1)  # still JSON, a different figure
@@ -42,14 +36,16 @@ def test_a_changed_figure_that_leaves_valid_json_is_refused_then_recomputed(tmp_
 
 
 def test_reformatted_json_with_the_same_content_is_refused(tmp_path, data_dir):
-    _, _, folder = finished_run(tmp_path, data_dir)
+    _, out = finished_run(tmp_path, data_dir)
+    folder = out / "mini"
     path = folder / "arm_encoding=nbc.json"
     path.write_text(json.dumps(json.loads(path.read_text())))  # same record, another layout of the bytes
     assert "damaged result file" in report_error(folder, tmp_path)
 
 
 def test_a_result_from_an_older_sdmtool_is_refused_then_recomputed(tmp_path, data_dir):
-    recipe, out, folder = finished_run(tmp_path, data_dir)
+    recipe, out = finished_run(tmp_path, data_dir)
+    folder = out / "mini"
     path = folder / "arm_encoding=arithmetic.json"
     record = json.loads(path.read_text())
     for key in ("checksum", "arrays_sha256"):
@@ -62,7 +58,8 @@ def test_a_result_from_an_older_sdmtool_is_refused_then_recomputed(tmp_path, dat
 
 
 def test_arrays_of_another_case_are_refused_then_recomputed(tmp_path, data_dir):
-    recipe, out, folder = finished_run(tmp_path, data_dir)
+    recipe, out = finished_run(tmp_path, data_dir)
+    folder = out / "mini"
     mine, other = folder / "nav_encoding=nbc.npz", folder / "nav_encoding=arithmetic.npz"
     mine.write_bytes(other.read_bytes())
     result = CliRunner().invoke(main, ["report", str(folder), "--out", str(tmp_path / "rep")])  # the plots read the arrays

@@ -135,11 +135,6 @@ def refused_rule(out: Outcome, error_type: str) -> str | None:
     return None
 
 
-def leftovers(folder: Path) -> list[str]:
-    """Temporary files or folders our writers would leave if they failed to clean up."""
-    return sorted(str(p) for p in folder.rglob("*") if p.name.endswith(".tmp") or (p.name.startswith(".") and (".tmp-" in p.name or ".old-" in p.name)))
-
-
 # ----------------------------------------------------------------------------------- tally
 
 

@@ -9,9 +9,10 @@ import time
 from functools import cache
 from pathlib import Path
 
-from fuzzing import Tally, Worker, cli_rule, examples, leftovers
+from fuzzing import Tally, Worker, cli_rule, examples
 from hypothesis import given
 from hypothesis import strategies as st
+from outputs import leftovers
 
 SHIPPED = Path(__file__).parent.parent.parent / "datasets" / "recordings"
 NAV = ["--kind", "navigation", "--image-topic", "/camera/image_raw/compressed"]

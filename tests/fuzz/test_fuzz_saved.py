@@ -12,6 +12,7 @@ from fixtures_datasets import manipulation_dataset, navigation_dataset, saved
 from fuzzing import Tally, Worker, cli_rule, examples, refused_rule
 from hypothesis import given
 from hypothesis import strategies as st
+from test_runner import write_recipe
 
 from sdmtool import runner
 from sdmtool.memory import SDM
@@ -39,32 +40,12 @@ def _memories(folder: Path) -> list[Path]:
     return paths
 
 
-RECIPE = """
-name = "fz"
-[dataset]
-path = "{nav}"
-learn = "learn"
-test = ["t1"]
-[layout]
-preset = "navigation"
-image_size = [20, 16]
-[memory]
-radius = "dynamic"
-[protocol]
-name = "navigation-replay"
-queries = 6
-[sweep]
-"encoding.name" = ["nbc", "arithmetic"]
-"""
-
-
 @pytest.fixture(scope="module")
 def saved_files(tmp_path_factory) -> dict[str, list[Path]]:
     root = tmp_path_factory.mktemp("fuzz-saved")
     saved(navigation_dataset(), root / "nav")
     saved(manipulation_dataset(), root / "arm")
-    (root / "fz.toml").write_text(RECIPE.format(nav=root / "nav"))
-    planned = runner.plan(load_recipe(root / "fz.toml"), root / "results")
+    planned = runner.plan(load_recipe(write_recipe(root, root)), root / "results")
     assert runner.run_planned(planned, progress=False, available=None).ok
     return {"memory": _memories(root), "json": [p.path for p in planned], "npz": [p.path.with_suffix(".npz") for p in planned]}
 
