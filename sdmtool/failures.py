@@ -7,9 +7,9 @@ from __future__ import annotations
 import traceback
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
-from typing import Any
 
 from sdmtool.errors import SdmtoolError
+from sdmtool.footprint import format_bytes
 
 TRACEBACK_ATTRIBUTE = "sdmtool_traceback"  # set where the case ran, so it survives pickling
 _MAX_DETAIL = 200
@@ -20,12 +20,6 @@ def _first_line(text: str) -> str:
     return line if len(line) <= _MAX_DETAIL else line[: _MAX_DETAIL - 3] + "..."
 
 
-def _size(nbytes: Any) -> str:
-    from sdmtool.footprint import format_bytes
-
-    return format_bytes(float(nbytes))
-
-
 def case_message(exc: BaseException, case: str, result: Path) -> str:
     """One line for the user; never a Python class path."""
     if isinstance(exc, SdmtoolError):
@@ -33,7 +27,7 @@ def case_message(exc: BaseException, case: str, result: Path) -> str:
     if isinstance(exc, MemoryError):
         # numpy's _ArrayMemoryError knows how much it asked for
         asked = getattr(exc, "_total_size", None)
-        need = f" (an array of {_size(asked)} did not fit)" if asked else ""
+        need = f" (an array of {format_bytes(float(asked))} did not fit)" if asked else ""
         return (f"case {case}: ran out of memory{need}; lower memory.n_locations or memory.copies, "
                 "or run fewer cases at once (--jobs)")
     if isinstance(exc, BrokenProcessPool):

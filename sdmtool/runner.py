@@ -74,8 +74,9 @@ class RunSummary:
 
 def plan(recipe: Recipe, out_dir: Path) -> list[PlannedCase]:
     """Resolve every case: its dataset (loaded once here, to check it and take its hash), the runs it
-    names (a run the dataset lacks is a recipe problem, reported for all cases at once), its result path."""
-    planned, problems = [], []
+    names (a missing dataset or run is a recipe problem, reported for all cases at once), its result path."""
+    planned: list[PlannedCase] = []
+    problems: dict[str, list[str]] = {}  # problem -> the cases it appears in
     for case in recipe.cases:
         ds_path = sha = None
         if case.dataset is not None:
@@ -83,17 +84,19 @@ def plan(recipe: Recipe, out_dir: Path) -> list[PlannedCase]:
                 ds_path = str(recipe.dataset_path(case))
                 found = (Path(ds_path) / MANIFEST).is_file()
             except (OSError, ValueError) as exc:  # a NUL byte, a name too long for the filesystem
-                problems.append(f"dataset.path: {case.dataset.path[:80]!r} is not a usable path ({exc}) (in case {case.name})")
+                problems.setdefault(f"dataset.path: {case.dataset.path[:80]!r} is not a usable path ({exc})", []).append(case.name)
                 continue
             if not found:
-                problems.append(f"dataset.path: no dataset at {ds_path}; expected a folder written by `sdmtool ingest` (in case {case.name})")
+                problems.setdefault(f"dataset.path: no dataset at {ds_path}; expected a folder written by `sdmtool ingest`", []).append(case.name)
                 continue
             sha = dataset_sha256(ds_path)
-            problems += [f"{line} (in case {case.name})" for line in _missing_runs(case, cached_dataset(ds_path))]
+            for line in _missing_runs(case, cached_dataset(ds_path)):
+                problems.setdefault(line, []).append(case.name)
         digest = _digest(case, sha)
         planned.append(PlannedCase(case, ds_path, sha, digest, result_path(out_dir, recipe.name, case.name)))
     if problems:
-        raise RecipeError(f"{recipe.path}: {len(problems)} problem(s) with the datasets the recipe names\n  " + "\n  ".join(problems))
+        lines = [f"{line} (in case {', '.join(names)})" for line, names in problems.items()]
+        raise RecipeError(f"{recipe.path}: {len(lines)} problem(s) with the datasets the recipe names\n  " + "\n  ".join(lines))
     return planned
 
 
@@ -246,9 +249,10 @@ def run_planned(
     footprints are checked first against the memory `available` (measured unless given; None
     skips the check), and `jobs=None` runs as many at once as fit. With a factory (a cluster),
     every case is handed to it at once (it gets `jobs`, None: the number of cases) and it checks
-    its workers' memory itself. `notify` gets one-line notes: a damaged result computed again, a case another
-    run holds, a stale claim taken over.
+    its workers' memory itself. `notify` gets one-line notes: a damaged result computed again,
+    another run holding cases, a stale claim taken over.
     """
+    started_ns = time.time_ns()  # results written from now on by another run count as its work
     summary = RunSummary()
     todo = pending(planned, force=force)
     names = {p.case.name for p in todo}
@@ -264,7 +268,7 @@ def run_planned(
         executor_factory, in_flight = local_executor, workers
     else:  # the factory's executor queues what its workers cannot take yet
         workers, in_flight = min(jobs or len(todo), len(todo)), len(todo)
-    sweep = _Sweep(todo, workers, in_flight, force, notify, summary, progress)
+    sweep = _Sweep(todo, workers, in_flight, force, started_ns, notify, summary, progress)
     try:
         with executor_factory(workers) as executor:
             sweep.drive(executor)
@@ -300,11 +304,11 @@ class _Sweep:
     the pool has workers, so a case is claimed only when it can start); cases another run holds
     wait their turn (and count as done when that run writes them)."""
 
-    def __init__(self, todo: list[PlannedCase], workers: int, in_flight: int, force: bool, notify: Callable[[str], None],
-                 summary: RunSummary, progress: bool) -> None:
+    def __init__(self, todo: list[PlannedCase], workers: int, in_flight: int, force: bool, started_ns: int,
+                 notify: Callable[[str], None], summary: RunSummary, progress: bool) -> None:
         self.queue = collections.deque(todo)
         self.workers, self.in_flight, self.force, self.notify, self.summary = workers, in_flight, force, notify, summary
-        self.started_ns = time.time_ns()
+        self.started_ns = started_ns
         self.versions = package_versions()
         self.claims: dict[str, runlock.Claim] = {}
         self.futures: dict[cf.Future, PlannedCase] = {}
@@ -316,7 +320,8 @@ class _Sweep:
         while self.queue or self.futures:
             self._submit_more(executor)
             if not self.futures:
-                time.sleep(_HELD_POLL_S)  # every case left is held by another run
+                if self.queue:
+                    time.sleep(_HELD_POLL_S)  # every case left is held by another run
                 continue
             # Wake now and then even when nothing finished: the running count moves, and Ctrl-C lands.
             done, _ = cf.wait(self.futures, timeout=_PROGRESS_REFRESH_S, return_when=cf.FIRST_COMPLETED)
@@ -429,6 +434,6 @@ def describe(planned: list[PlannedCase]) -> list[dict[str, Any]]:
                 address_bits=int(address_bits),
                 items=len(learn.fields["log_time_ns"]),
             )
-        row.update(hard_locations=size.hard_locations, footprint_mb=round(size.total / 2**20, 1))
+        row.update(hard_locations=size.hard_locations, footprint_mb=round(size.total / 1e6, 1))  # estimated peak, MB
         rows.append(row)
     return rows

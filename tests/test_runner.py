@@ -149,7 +149,7 @@ def test_a_run_the_dataset_lacks_is_a_recipe_error_before_anything_runs(tmp_path
     text = RECIPE.replace('test = ["noisy"]', 'test = ["no-such-run"]')
     result = CliRunner().invoke(main, ["run", str(write_recipe(tmp_path, data_dir, text)), "--out", str(tmp_path / "r"), "-j", "1", "-q"])
     assert result.exit_code == 2
-    assert "dataset.test: no run labelled 'no-such-run'" in result.output and "(in case arm_encoding=nbc)" in result.output
+    assert "dataset.test: no run labelled 'no-such-run'" in result.output and "(in case arm_encoding=nbc, arm_encoding=arithmetic)" in result.output
     assert not (tmp_path / "r").exists()
 
 
