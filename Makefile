@@ -18,8 +18,8 @@ $(STAMP): pyproject.toml
 test: venv
 	$(PY) -m pytest
 
-# The long fuzz run: 50 times the inputs `make test` tries (14,000 inputs, 17,000 runs, about 6
-# minutes on two cores), a fixed seed; it prints how many inputs of each kind were tried and how
+# The long fuzz run: 50 times the inputs `make test` tries (14,000 inputs, 17,000 runs, 2.5 to 6
+# minutes on two shared cores), a fixed seed; it prints how many inputs of each kind were tried and how
 # many broke a rule (docs/reliability.md).
 FUZZ_SCALE ?= 50
 FUZZ_SEED ?= 0

@@ -161,3 +161,17 @@ def test_run_on_a_process_pool_stops_its_workers_at_once(tmp_path, data_dir):
         with contextlib.suppress(ProcessLookupError):
             os.killpg(done.pid, signal.SIGKILL)
     assert leftovers(tmp_path) == []
+
+
+def test_a_signal_during_a_held_section_lands_when_it_ends():
+    from sdmtool.atomic import signals_held
+
+    steps = []
+    with pytest.raises(KeyboardInterrupt):
+        with signals_held():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # Python would run the handler here, were it not held
+            steps.append("the clean-up finished")
+        steps.append("never: the interrupt comes first")
+    assert steps == ["the clean-up finished"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is back
