@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 SDM := $(VENV)/bin/sdmtool
 STAMP := $(VENV)/.installed
 
-.PHONY: venv lock test lint bench reproduce calibrate clean
+.PHONY: venv lock test lint bench fuzz reproduce calibrate clean
 
 # Every installed version comes from constraints.txt (the lock): the byte-for-byte recordings test
 # needs the encoders the shipped files were written with (datasets/recordings.versions.json).
@@ -21,6 +21,14 @@ $(STAMP): pyproject.toml $(LOCK)
 
 test: venv
 	$(PY) -m pytest
+
+# The long fuzz run: 50 times the inputs `make test` tries (14,000 inputs, 17,000 runs, 2.5 to 6
+# minutes on two shared cores), a fixed seed; it prints how many inputs of each kind were tried and how
+# many broke a rule (docs/reliability.md).
+FUZZ_SCALE ?= 50
+FUZZ_SEED ?= 0
+fuzz: venv
+	SDMTOOL_FUZZ_SCALE=$(FUZZ_SCALE) $(PY) -m pytest tests/fuzz -p no:cacheprovider --hypothesis-seed=$(FUZZ_SEED)
 
 lint: venv
 	$(VENV)/bin/ruff check .

@@ -32,13 +32,6 @@ def data_dir(tmp_path_factory) -> Path:
     return root
 
 
-def write_recipe_file(folder: Path, text: str, name: str = "recipe.toml") -> Path:
-    """A recipe file in `folder` (tests fill in dataset paths themselves)."""
-    path = folder / name
-    path.write_text(text)
-    return path
-
-
 @pytest.fixture
 def joint_legends(monkeypatch) -> list[list[str]]:
     """The legend labels of every Fig. 4 joint plot the report draws while the test runs."""

@@ -47,3 +47,10 @@ def manipulation_dataset(frames: int = 40, seed: int = 0) -> Dataset:
 
 def saved(dataset: Dataset, folder: Path) -> Path:
     return save_dataset(dataset, folder)
+
+
+def write_recipe_file(folder: Path, text: str, name: str = "recipe.toml") -> Path:
+    """A recipe file in `folder` (tests fill in dataset paths themselves)."""
+    path = folder / name
+    path.write_text(text)
+    return path

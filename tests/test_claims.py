@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import write_recipe_file
+from fixtures_datasets import write_recipe_file
 
 from sdmtool import runner
 from sdmtool.dataset import load_dataset

@@ -22,7 +22,7 @@ from sdmtool.export.inputs import ExportInput
 from sdmtool.export.topics import topic_names
 from sdmtool.export.writer import encode_mcap
 from sdmtool.recipe import load_recipe
-from sdmtool.results import load_results
+from sdmtool.results import encode_result, load_results, write_result
 
 RECIPE = """
 name = "mini"
@@ -56,6 +56,12 @@ protocol = {{ name = "manipulation-closed-loop", starts = ["start-near"] }}
 name = "theory"
 protocol = {{ name = "theory-activation", dimensions = [64], n_locations = 50, radii = [28, 32] }}
 """
+
+
+def rewrite(path: Path, record: dict) -> None:
+    """Write an edited record with a matching checksum: what the export's own checks must catch
+    (a plain hand edit is refused earlier, as a damaged file)."""
+    path.write_bytes(encode_result(record, record.get("arrays_sha256")))
 
 
 @pytest.fixture(scope="module")
@@ -224,7 +230,7 @@ def test_closed_loop_joints_take_the_dataset_manifests_names(results, tmp_path, 
     path = result_copy(results, "arm", tmp_path / "r")
     record = json.loads(path.read_text())
     record["dataset"]["path"] = str(arm)
-    path.write_text(json.dumps(record))
+    rewrite(path, record)
     out = tmp_path / "arm.mcap"
     export_results([path], out)
     _, first = read_back(out)["messages"]["/closed_loop/learnt"][0]
@@ -330,28 +336,34 @@ def test_cli_error_paths_are_one_line_and_write_nothing(results, tmp_path):
     lost.with_suffix(".npz").unlink()
     refused([lost], 1, "nav.npz: missing; the arrays beside nav.json are needed to export it")
 
+    by_hand = result_copy(results, "nav", tmp_path / "by-hand")
+    text = by_hand.read_text()
+    assert '"copies": 1' in text
+    by_hand.write_text(text.replace('"copies": 1', '"copies": 5', 1))  # by hand: no new checksum
+    refused([by_hand], 1, "damaged result file (its checksum does not match its content)")
+
     edited = result_copy(results, "nav", tmp_path / "case-edited")
     record = json.loads(edited.read_text())
     record["case"]["memory"]["copies"] = 5
-    edited.write_text(json.dumps(record))
+    rewrite(edited, record)
     refused([edited], 1, "edited since it was written (its hash does not match its case and dataset)")
 
     metric = result_copy(results, "nav", tmp_path / "metric-edited")
     record = json.loads(metric.read_text())
     record["metrics"]["runs"][1]["errors"] += 1
-    metric.write_text(json.dumps(record))
+    rewrite(metric, record)
     refused([metric], 1, "metrics.runs[t2].errors is")
 
     older = result_copy(results, "nav", tmp_path / "older")
     with np.load(older.with_suffix(".npz")) as z:
         kept = {k: z[k] for k in z.files if not k.startswith("frame_distances/")}
-    np.savez_compressed(older.with_suffix(".npz"), **kept)
+    write_result(older, json.loads(older.read_text()), kept)  # consistent, but without the new arrays
     refused([older], 1, "its arrays lack 'frame_distances/t1' (written by an older sdmtool, or edited)")
 
     moved = result_copy(results, "nav", tmp_path / "moved")
     record = json.loads(moved.read_text())
     record["dataset"]["path"] = str(tmp_path / "no-dataset")
-    moved.write_text(json.dumps(record))
+    rewrite(moved, record)
     refused([moved], 1, "no-dataset")
 
 

@@ -78,7 +78,7 @@ class ExportInput:
 def read_input(result: CaseResult, datasets: dict[str, tuple[Dataset, str]]) -> ExportInput:
     """Check one finished result and load what its export needs; `datasets` caches (dataset, content
     sha256) by path, so cases on one dataset read it once."""
-    from sdmtool.runner import _digest  # the runner's own formula for a result's hash
+    from sdmtool.runner import result_digest  # the runner's own formula for a result's hash
 
     path, record = result.path, result.record
     side = path.with_suffix(".npz")
@@ -92,7 +92,7 @@ def read_input(result: CaseResult, datasets: dict[str, tuple[Dataset, str]]) -> 
             raise KeyError("metrics")
     except (ValidationError, KeyError, TypeError) as exc:
         raise ResultsError(f"{path}: not a whole result (its {_first_problem(exc)} is missing or invalid); {RERUN}") from None
-    if record.get("hash") != _digest(case, dataset_sha):
+    if record.get("hash") != result_digest(case, dataset_sha):
         raise ResultsError(f"{path}: edited since it was written (its hash does not match its case and dataset); {RERUN}")
     try:
         arrays = result.arrays()
