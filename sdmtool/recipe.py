@@ -96,17 +96,46 @@ class MemorySpec(_Strict):
         return self
 
 
+class StartSet(_Strict):
+    """A set of drive starts: offsets from the learning run's first pose, in that pose's frame, each
+    drawn uniformly within +- the given size (all zero: the route's own start)."""
+
+    name: str = Field("start", pattern=r"^[A-Za-z0-9_]+$", description="names the set's drives (<name>-<k>)")
+    lateral_m: float = Field(0.0, ge=0, le=0.5, description="largest sideways offset (m), + = left of the route")
+    along_m: float = Field(0.0, ge=0, le=0.5, description="largest offset along the start heading (m), + = ahead")
+    heading_deg: float = Field(0.0, ge=0, le=45.0, description="largest heading offset (degrees), + = turned left")
+
+
+# Keys only the closed-loop drive reads (docs/simulation.md, "The closed-loop drive").
+DRIVE_KEYS = ("start_sets", "drives_per_set", "motion", "label_step_m", "label_turn_deg", "step_noise",
+              "turn_noise_deg", "shift_threshold_px", "max_corrections", "goal_radius_m", "robot_radius_m",
+              "sensor_noise_dn", "world_seed")
+
+
 class ProtocolSpec(_Strict):
-    name: Literal["navigation-replay", "manipulation-closed-loop", "theory-activation"]
+    name: Literal["navigation-replay", "manipulation-closed-loop", "navigation-closed-loop", "theory-activation"]
     queries: int = Field(30, ge=1)
     seed: int = 0
     predict: Literal["read", "closest"] = Field("read", description="read-out the index from the summed read, or from the closest location")
-    max_steps: int | None = Field(None, ge=1, description="closed loop: steps before giving up (default: 2 x trajectory)")
+    max_steps: int | None = Field(None, ge=1, description="closed loop: steps (drive: moves) before giving up (default: 2 x trajectory)")
     starts: list[int | str] = Field(default_factory=list, description="closed loop: runs whose every frame is a start position")
     unknown: list[int | str] = Field(default_factory=list, description="navigation: runs not in memory (another path), for distance checks")
     dimensions: list[int] = Field(default_factory=lambda: [256, 1000], description="theory: address widths")
     radii: list[int] = Field(default_factory=list, description="theory: radii (default: a few around D/2)")
     n_locations: int = Field(2000, ge=10, description="theory: uniform hard locations")
+    start_sets: list[StartSet] = Field(default_factory=lambda: [StartSet()], min_length=1, description="drive: sets of start poses around the learning run's first pose ({} = the route's own start)")
+    drives_per_set: int = Field(1, ge=1, le=100, description="drive: drives from each start set, each with its own seed: its start offsets and its sensor and actuator noise (from protocol.seed)")
+    motion: Literal["pose-change", "label"] = Field("pose-change", description="drive: what a recalled item makes the robot do: the learnt pose change from its view to the next (looked up by the recalled index), or its motion label with a fixed step")
+    label_step_m: float = Field(0.046, gt=0, le=0.5, description="drive, motion = label: distance of one F or B step (m; default: the learnt route's view spacing)")
+    label_turn_deg: float = Field(5.28, ge=0, le=90, description="drive, motion = label: heading change of one L or R step (degrees; default: the learnt arc's turn per view)")
+    step_noise: float = Field(0.02, ge=0, le=0.5, description="drive: actuator noise, standard deviation of each move's length as a fraction of it")
+    turn_noise_deg: float = Field(0.3, ge=0, le=10, description="drive: actuator noise, standard deviation of the heading error each move or turn adds (degrees)")
+    shift_threshold_px: int = Field(5, ge=0, le=40, description="drive: turn on the spot while the view is shifted sideways by at least this many pixels against the recalled image (the paper's 5; 0: never)")
+    max_corrections: int = Field(3, ge=0, le=20, description="drive: turns on the spot at most before each move")
+    goal_radius_m: float = Field(0.10, gt=0, le=1.0, description="drive: the goal is reached when the loop stops at the route's last view within this distance of it (m)")
+    robot_radius_m: float = Field(0.06, gt=0, le=0.2, description="drive: the robot's footprint radius (m); closer to a wall or an object is a collision")
+    sensor_noise_dn: float = Field(1.0, ge=0, le=50, description="drive: camera noise, standard deviation in grey levels (default: the recordings' calibrated 1.0)")
+    world_seed: int = Field(0, ge=0, description="drive: seed of the simulated arena the dataset was recorded in (`sdmtool simulate navigation --seed`)")
 
 
 class ReportSpec(_Strict):
@@ -132,6 +161,13 @@ class Case(_Strict):
             missing = [k for k in ("dataset", "layout", "encoding") if getattr(self, k) is None]
             if missing:
                 raise ValueError(f"protocol {self.protocol.name!r} needs the table(s) {', '.join(missing)}")
+        names = [s.name for s in self.protocol.start_sets]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ValueError(f"protocol.start_sets: each set needs its own name, got {', '.join(map(repr, twice))} more than once")
+        stray = [f"protocol.{k}" for k in DRIVE_KEYS if k in self.protocol.model_fields_set]
+        if stray and self.protocol.name != "navigation-closed-loop":
+            raise ValueError(f"{', '.join(stray)}: only protocol \"navigation-closed-loop\" reads {'these keys' if len(stray) > 1 else 'this key'}, got protocol {self.protocol.name!r}")
         if self.encoding is not None and self.memory.storage != "auto":
             numbers = self.encoding.name == "arithmetic"
             if numbers != (self.memory.storage == "numbers"):
@@ -393,6 +429,8 @@ def _known_keys(parent: str) -> set[str]:
     model = _MODELS.get(parent.split(".")[0] if parent else "")
     if parent.startswith("layout.fields"):
         model = FieldSpec
+    if parent.startswith("protocol.start_sets"):
+        model = StartSet
     return set(model.model_fields) if model else set()
 
 

@@ -7,6 +7,7 @@ from typing import Any
 from sdmtool.results import finished_digest, load_results
 
 _COLUMNS = ("dist_closest", "dist_second", "inc_second_pct", "dist_mean_all", "inc_mean_pct", "errors", "radius", "vector_bits", "hard_locations", "frames_read_from_nearest")
+_DRIVE_COLUMNS = ("drives", "reached_goal", "success_rate", "errors", "mean_path_distance_cm", "collisions", "radius", "frames_read_from_nearest")
 
 
 def summary_rows(planned: list) -> list[dict[str, Any]]:
@@ -19,6 +20,9 @@ def summary_rows(planned: list) -> list[dict[str, Any]]:
         m = r.metrics
         if m.get("domain") == "theory":
             rows.append({"case": r.name, "worst_standard_errors": m["worst_standard_errors"], "within_3_se": m["within_3_se"]})
+            continue
+        if m.get("domain") == "navigation-drive":
+            rows.append({"case": r.name, **{k: m.get(k) for k in _DRIVE_COLUMNS}})
             continue
         rows.append({"case": r.name, **{k: m.get(k) for k in _COLUMNS}})
     return rows

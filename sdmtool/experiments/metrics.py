@@ -79,3 +79,17 @@ def query_positions(n_frames: int, queries: int) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     count = min(queries, n_frames)
     return np.unique(np.linspace(0, n_frames - 1, count).round().astype(np.int64))
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval for a success rate (95 % by default); (0, 1) without trials.
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at 0 or n successes.
+    """
+    if trials <= 0:
+        return 0.0, 1.0
+    p = successes / trials
+    z2 = z * z
+    centre = (p + z2 / (2 * trials)) / (1 + z2 / trials)
+    half = z * np.sqrt(p * (1 - p) / trials + z2 / (4 * trials * trials)) / (1 + z2 / trials)
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))

@@ -22,6 +22,7 @@ def build_report(paths: list[str | Path], out_dir: Path, formats: list[str], *, 
 
     Returns the files written and the names of failed cases that were left out.
     """
+    from sdmtool.report.drive import drive_results, write_drive_report
     from sdmtool.report.tables import (
         noisy_readings_table,
         not_in_memory_table,
@@ -34,9 +35,9 @@ def build_report(paths: list[str | Path], out_dir: Path, formats: list[str], *, 
     if unknown:
         raise UsageError(f"--format: unknown format(s) {', '.join(unknown)}; expected some of {', '.join(FORMATS)}")
     results = load_results(paths)
-    ours, theory = results_table(results), theory_table(results)
-    if ours.empty and theory.empty:  # checked before anything is written
-        raise ResultsError("the results hold no successful navigation, manipulation or theory case to report")
+    ours, theory, drives = results_table(results), theory_table(results), drive_results(results)
+    if ours.empty and theory.empty and not drives:  # checked before anything is written
+        raise ResultsError("the results hold no successful navigation, manipulation, drive or theory case to report")
     written: list[Path] = []
     if not ours.empty:
         extra = {"not_in_memory": not_in_memory_table(results),
@@ -49,6 +50,8 @@ def build_report(paths: list[str | Path], out_dir: Path, formats: list[str], *, 
         written.append(path)
     # Figures unless the call or every reported recipe turns them off (`report.plots = false`).
     plots = plots and any(r.record["case"].get("report", {}).get("plots", True) for r in results if not r.failed)
+    if drives:
+        written += write_drive_report(drives, out_dir, formats, plots=plots)
     if plots:
         from sdmtool.report.plots import write_figures, write_table1_figure
 

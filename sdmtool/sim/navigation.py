@@ -263,6 +263,15 @@ def _quaternion_z(yaw: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, float(libm.sin(yaw / 2)), float(libm.cos(yaw / 2)))
 
 
+def jpeg_bytes(image: np.ndarray) -> bytes:
+    """An rgb8 camera image as the recordings store it: OpenCV JPEG at JPEG_QUALITY."""
+    ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR),
+                            [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not ok:  # OpenCV reports failure by a flag, not an exception
+        raise RuntimeError(f"JPEG encoding failed for a {image.shape[1]}x{image.shape[0]} view")
+    return jpeg.tobytes()
+
+
 def run_messages(run: RunData, *, raw: bool, compressed: bool) -> list[OutMessage]:
     """The run as messages: images (raw and/or JPEG), motion commands and ground-truth poses."""
     msgs: list[OutMessage] = []
@@ -270,11 +279,7 @@ def run_messages(run: RunData, *, raw: bool, compressed: bool) -> list[OutMessag
         if raw:
             msgs.append(image_message(IMAGE_TOPIC, int(t), img, frame_id="camera"))
         if compressed:
-            ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
-                                    [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-            if not ok:  # OpenCV reports failure by a flag, not an exception
-                raise RuntimeError(f"JPEG encoding failed for the view at {int(t)} ns")
-            msgs.append(compressed_image_message(COMPRESSED_TOPIC, int(t), jpeg.tobytes(),
+            msgs.append(compressed_image_message(COMPRESSED_TOPIC, int(t), jpeg_bytes(img),
                                                  frame_id="camera"))
     route = _route(run.spec)
     pose_at, speed = _trajectory(run.spec, route, run.phase)
