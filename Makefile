@@ -33,7 +33,7 @@ bench: venv
 REC := datasets/recordings
 NAV := $(REC)/navigation
 ARM := $(REC)/manipulation
-RECIPES := table4 robustness navigation manipulation encodings radius theory
+RECIPES := table4 robustness navigation manipulation encodings radius theory drive
 
 reproduce: venv
 	@cd $(REC) && sha256sum --check --quiet ../recordings.sha256 2>/dev/null || { \
@@ -47,7 +47,7 @@ reproduce: venv
 	rm -rf results; find reports -mindepth 1 -maxdepth 1 ! -name README.md -exec rm -rf {} +
 	for r in $(RECIPES); do $(SDM) run recipes/$$r.toml --out results --quiet || exit 1; done
 	$(SDM) report results/table4 results/robustness --out reports --format md,csv,tex
-	for r in navigation manipulation encodings radius theory; do \
+	for r in navigation manipulation encodings radius theory drive; do \
 	  $(SDM) report results/$$r --out reports/$$r --format md,csv || exit 1; done
 
 # A deliberate upgrade (datasets/README.md): resolve the newest versions pyproject.toml allows in a

@@ -104,10 +104,11 @@ class StartSet(_Strict):
     lateral_m: float = Field(0.0, ge=0, le=0.5, description="largest sideways offset (m), + = left of the route")
     along_m: float = Field(0.0, ge=0, le=0.5, description="largest offset along the start heading (m), + = ahead")
     heading_deg: float = Field(0.0, ge=0, le=45.0, description="largest heading offset (degrees), + = turned left")
+    drives: int = Field(1, ge=1, le=100, description="drives from this set, each with its own seed: its offsets and its sensor and actuator noise (from protocol.seed)")
 
 
 # Keys only the closed-loop drive reads (docs/simulation.md, "The closed-loop drive").
-DRIVE_KEYS = ("start_sets", "drives_per_set", "motion", "label_step_m", "label_turn_deg", "step_noise",
+DRIVE_KEYS = ("start_sets", "motion", "label_step_m", "label_turn_deg", "step_noise",
               "turn_noise_deg", "shift_threshold_px", "max_corrections", "goal_radius_m", "robot_radius_m",
               "sensor_noise_dn", "world_seed")
 
@@ -124,7 +125,6 @@ class ProtocolSpec(_Strict):
     radii: list[int] = Field(default_factory=list, description="theory: radii (default: a few around D/2)")
     n_locations: int = Field(2000, ge=10, description="theory: uniform hard locations")
     start_sets: list[StartSet] = Field(default_factory=lambda: [StartSet()], min_length=1, description="drive: sets of start poses around the learning run's first pose ({} = the route's own start)")
-    drives_per_set: int = Field(1, ge=1, le=100, description="drive: drives from each start set, each with its own seed: its start offsets and its sensor and actuator noise (from protocol.seed)")
     motion: Literal["pose-change", "label"] = Field("pose-change", description="drive: what a recalled item makes the robot do: the learnt pose change from its view to the next (looked up by the recalled index), or its motion label with a fixed step")
     label_step_m: float = Field(0.046, gt=0, le=0.5, description="drive, motion = label: distance of one F or B step (m; default: the learnt route's view spacing)")
     label_turn_deg: float = Field(5.28, ge=0, le=90, description="drive, motion = label: heading change of one L or R step (degrees; default: the learnt arc's turn per view)")

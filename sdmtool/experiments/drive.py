@@ -419,7 +419,7 @@ def run_drive(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.ndarray]
 
     drives, arrays = [], _world_arrays(eyes.arena, route)
     for k, starts in enumerate(case.protocol.start_sets):
-        for r in range(case.protocol.drives_per_set):
+        for r in range(starts.drives):
             seed = [case.protocol.seed, k, r]
             start, offsets = start_pose(route.poses[0], starts, np.random.default_rng([*seed, 2]))
             label = f"{starts.name}-{r}"
@@ -443,10 +443,9 @@ def drive_summary(drives: list[dict], case: Case, codec: Codec, route: LearntRou
     return {
         "domain": "navigation-drive",
         "drives": n,
-        "start_sets": {s.name: s.model_dump(exclude={"name"}) for s in case.protocol.start_sets},
-        "reached_goal_by_set": {s.name: sum(d["reached_goal"] for d in drives if d["start_set"] == s.name)
-                                for s in case.protocol.start_sets},
-        "drives_per_set": case.protocol.drives_per_set,
+        # Lists, not tables: result files sort their keys, and the sets keep the recipe's order.
+        "start_sets": [{**s.model_dump(), "reached_goal": sum(d["reached_goal"] for d in drives if d["start_set"] == s.name)}
+                       for s in case.protocol.start_sets],
         "reached_goal": reached,
         "success_rate": reached / n,
         "success_ci95": [low, high],
@@ -463,6 +462,7 @@ def drive_summary(drives: list[dict], case: Case, codec: Codec, route: LearntRou
         "radius": mean("radius"),
         "radius_kind": "dynamic" if case.memory.radius == "dynamic" else "fixed",
         "motion_source": case.protocol.motion,
+        "predict": case.protocol.predict,
         "route_views": len(route.poses),
         "vector_bits": vector_bits(codec),
         "address_width": int(len(codec.address_selection)),

@@ -27,7 +27,8 @@ _REACHED, _MISSED = "tab:green", "tab:red"
 def drive_results(results: list[CaseResult]) -> list[CaseResult]:
     """The successful drive cases, in mode then copies order."""
     found = [r for r in results if not r.failed and r.metrics.get("domain") == DOMAIN]
-    return sorted(found, key=lambda r: (_mode_rank(_mode(r)), _copies(r), r.record["case"]["recipe"], r.name))
+    return sorted(found, key=lambda r: (r.record["case"]["recipe"], r.metrics["predict"] != "read", _copies(r),
+                                        _mode_rank(_mode(r)), r.name))
 
 
 def _mode(result: CaseResult) -> str:
@@ -39,8 +40,9 @@ def _copies(result: CaseResult) -> int:
     return int(result.record["case"]["memory"]["copies"])
 
 
-def _row(result: CaseResult) -> tuple[int, str, str]:
-    return _copies(result), result.metrics["motion_source"], result.record["case"]["recipe"]
+def _row(result: CaseResult) -> tuple[str, int, str, str]:
+    m = result.metrics
+    return m["predict"], _copies(result), m["motion_source"], result.record["case"]["recipe"]
 
 
 def _mode_rank(mode: str) -> int:
@@ -57,12 +59,13 @@ def drive_table(results: list[CaseResult]) -> pd.DataFrame:
             "recipe": r.record["case"]["recipe"],
             "mode": _mode(r),
             "copies": _copies(r),
+            "predict": m["predict"],
             "motion": m["motion_source"],
             "drives": m["drives"],
             "reached_goal": m["reached_goal"],
             "success_pct": round(100 * m["success_rate"], 1),
             "ci95_pct": f"{100 * low:.1f}-{100 * high:.1f}",
-            **{f"goal_{name}": f"{k} of {m['drives_per_set']}" for name, k in m["reached_goal_by_set"].items()},
+            **{f"goal_{s['name']}": f"{s['reached_goal']} of {s['drives']}" for s in m["start_sets"]},
             "steps_vs_route": round(m["steps_vs_route"], 3),
             "mean_path_distance_cm": round(m["mean_path_distance_cm"], 2),
             "max_path_distance_cm": round(m["max_path_distance_cm"], 2),
@@ -97,7 +100,7 @@ def drive_runs_table(results: list[CaseResult]) -> pd.DataFrame:
 
 
 _SUMMARY_HEADERS = {
-    "mode": "Mode", "copies": "Copies", "motion": "Motion", "drives": "Drives", "reached_goal": "Reached goal",
+    "mode": "Mode", "copies": "Copies", "predict": "Index from", "motion": "Motion", "drives": "Drives", "reached_goal": "Reached goal",
     "success_pct": "Success %", "ci95_pct": "95 % CI (Wilson)", "steps_vs_route": "Steps / route",
     "mean_path_distance_cm": "Mean off path (cm)", "max_path_distance_cm": "Max off path (cm)",
     "final_distance_to_goal_cm": "End to goal (cm)", "step_backs_per_drive": "Step backs / drive",
@@ -107,16 +110,16 @@ _SUMMARY_HEADERS = {
 
 
 def start_sets_text(metrics: dict) -> str:
-    """E.g. 'route (the route's own start), small (up to 2 cm sideways, 2 cm along, 3 deg); 4 drives each'."""
+    """E.g. 'route (the route's own start; 2 drives), small (up to 2 cm sideways, 2 cm along, 3 deg; 4 drives)'."""
     parts = []
-    for name, size in metrics["start_sets"].items():
+    for size in metrics["start_sets"]:
         offsets = [f"{_num(100 * size['lateral_m'])} cm sideways" if size["lateral_m"] else "",
                    f"{_num(100 * size['along_m'])} cm along" if size["along_m"] else "",
                    f"{_num(size['heading_deg'])} deg" if size["heading_deg"] else ""]
         shown = ", ".join(o for o in offsets if o)
         where = f"up to {shown}" if shown else "the route's own start"
-        parts.append(f"{name} ({where})")
-    return f"{', '.join(parts)}; {metrics['drives_per_set']} drives each"
+        parts.append(f"{size['name']} ({where}; {size['drives']} drive{'s' if size['drives'] > 1 else ''})")
+    return ", ".join(parts)
 
 
 def _render_summary(parts: tuple[pd.DataFrame, dict[str, str]], fmt: str) -> str:
@@ -126,9 +129,9 @@ def _render_summary(parts: tuple[pd.DataFrame, dict[str, str]], fmt: str) -> str
     lines = ["# Closed-loop drive: does the memory bring the robot to the goal?", ""]
     for recipe, group in frame.groupby("recipe", sort=True):
         group = group.dropna(axis=1, how="all")  # another recipe's start sets
-        sets = [c for c in group.columns if c.startswith("goal_")]
+        by_set = [c for c in group.columns if c.startswith("goal_")]
         columns = [c for c in _SUMMARY_HEADERS if c in group.columns]
-        columns = columns[:columns.index("ci95_pct") + 1] + sets + columns[columns.index("ci95_pct") + 1:]
+        columns = columns[:columns.index("ci95_pct") + 1] + by_set + columns[columns.index("ci95_pct") + 1:]
         headers = [_SUMMARY_HEADERS.get(c, f"Goal from {c.removeprefix('goal_')}") for c in columns]
         body = [[_num(v) if not isinstance(v, str) else v for v in row] for row in group[columns].itertuples(index=False)]
         lines += [f"## {recipe}", "", f"Start sets: {sets[recipe]}.", "", _markdown(headers, body)]
@@ -186,7 +189,7 @@ def plot_drive_index(ax, arrays: dict[str, np.ndarray], runs: list[dict], route_
 
 
 def write_drive_figures(results: list[CaseResult], out_dir: Path) -> list[Path]:
-    """Trajectories and predicted index, one panel per mode (columns) and copies (rows)."""
+    """Trajectories and predicted index, one panel per mode (columns) and read-out and copies (rows)."""
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
 
@@ -195,7 +198,7 @@ def write_drive_figures(results: list[CaseResult], out_dir: Path) -> list[Path]:
     if not results:
         return []
     modes = sorted({_mode(r) for r in results}, key=_mode_rank)
-    rows = sorted({_row(r) for r in results})  # copies, then what else tells cases of one mode apart
+    rows = sorted({_row(r) for r in results}, key=lambda row: (row[0] != "read", row))  # the SDM's read-out first
     written = []
     for stem, size in (("drive_trajectories", (5.2, 4.2)), ("drive_predicted_index", (5.0, 3.4))):
         fig, axes = plt.subplots(len(rows), len(modes), figsize=(size[0] * len(modes), size[1] * len(rows)),
@@ -207,7 +210,7 @@ def write_drive_figures(results: list[CaseResult], out_dir: Path) -> list[Path]:
             ax.set_visible(True)
             m = r.metrics
             motion = "" if m["motion_source"] == "pose-change" else f", {m['motion_source']}"
-            title = f"{_mode(r)}, {_copies(r)} cop.{motion}: {m['reached_goal']} of {m['drives']} reached the goal"
+            title = f"{_mode(r)}, {_copies(r)} cop., {m['predict']}{motion}: {m['reached_goal']} of {m['drives']} reached"
             if stem == "drive_trajectories":
                 plot_trajectories(ax, r.arrays(), m["runs"], title)
             else:
