@@ -165,7 +165,9 @@ class Case(_Strict):
         twice = sorted({n for n in names if names.count(n) > 1})
         if twice:
             raise ValueError(f"protocol.start_sets: each set needs its own name, got {', '.join(map(repr, twice))} more than once")
-        stray = [f"protocol.{k}" for k in DRIVE_KEYS if k in self.protocol.model_fields_set]
+        # Set away from its default, not merely present: a worker validates the fully dumped case.
+        defaults = {k: ProtocolSpec.model_fields[k].get_default(call_default_factory=True) for k in DRIVE_KEYS}
+        stray = [f"protocol.{k}" for k in DRIVE_KEYS if getattr(self.protocol, k) != defaults[k]]
         if stray and self.protocol.name != "navigation-closed-loop":
             raise ValueError(f"{', '.join(stray)}: only protocol \"navigation-closed-loop\" reads {'these keys' if len(stray) > 1 else 'this key'}, got protocol {self.protocol.name!r}")
         if self.encoding is not None and self.memory.storage != "auto":

@@ -255,12 +255,16 @@ def test_drive_keys_are_validated_and_kept_to_the_drive():
                                    "start_sets": [{"name": "a"}, {"name": "b", "lateral_m": 0.02, "drives": 3}]}), path=Path("d.toml"))
     assert [(s.name, s.drives) for s in ok.cases[0].protocol.start_sets] == [("a", 1), ("b", 3)]
     problems = [
-        ({"name": "navigation-replay", "goal_radius_m": 0.1}, "only protocol \"navigation-closed-loop\" reads this key"),
+        ({"name": "navigation-replay", "goal_radius_m": 0.2}, "only protocol \"navigation-closed-loop\" reads this key"),
         ({"name": "navigation-closed-loop", "start_sets": [{"name": "a"}, {"name": "a"}]}, "'a' more than once"),
         ({"name": "navigation-closed-loop", "start_sets": [{"lateral": 0.1}]}, "did you mean 'lateral_m'"),
         ({"name": "navigation-closed-loop", "motion": "teleport"}, "protocol.motion: expected one of"),
         ({"name": "navigation-closed-loop", "step_noise": -0.1}, "protocol.step_noise: expected a number >= 0"),
     ]
+    # A worker validates the case again from its full dump, drive keys at their defaults included.
+    replay = recipe_from_dict(_recipe({"name": "navigation-replay"}), path=Path("d.toml")).cases[0]
+    for case in (replay, ok.cases[0]):
+        assert Case.model_validate(case.canonical()) == case
     for protocol, message in problems:
         with pytest.raises(RecipeError, match=message.replace("(", r"\(")):
             recipe_from_dict(_recipe(protocol), path=Path("d.toml"))

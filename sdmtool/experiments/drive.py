@@ -132,6 +132,7 @@ class Recalled:
     image: np.ndarray  # the recalled item's image (what the view is aligned against)
     seen: np.ndarray  # the view as the memory holds images (through the codec)
     from_nearest: bool  # nothing within the radius held data: read from the nearest location
+    activated: int  # locations within the radius
 
 
 class MemoryReader:
@@ -160,7 +161,8 @@ class MemoryReader:
         recall = self.memory.read(cue[0])
         item = self.codec.decode(getattr(recall, self.source)[None])
         seen = self.codec.decode(cue)["image"][0]
-        return Recalled(int(item["i"][0]), int(item["motion"][0]), item["image"][0], seen, bool(recall.fallback))
+        return Recalled(int(item["i"][0]), int(item["motion"][0]), item["image"][0], seen, bool(recall.fallback),
+                        int(recall.n_activated))
 
 
 @dataclass(frozen=True)
@@ -195,6 +197,7 @@ class Trace:
     predicted: list[int] = field(default_factory=list)
     motions: list[int] = field(default_factory=list)
     from_nearest: list[bool] = field(default_factory=list)
+    activated: list[int] = field(default_factory=list)
     actions: list[int] = field(default_factory=list)
     final_pose: np.ndarray | None = None
     stop: str = ""
@@ -210,6 +213,7 @@ class Trace:
             f"{prefix}/motion": np.asarray(self.motions, dtype=np.uint8),
             f"{prefix}/action": np.asarray(self.actions, dtype=np.uint8),
             f"{prefix}/read_from_nearest": np.asarray(self.from_nearest, dtype=bool),
+            f"{prefix}/activated": np.asarray(self.activated, dtype=np.int64),
             f"{prefix}/view": np.asarray(self.views, dtype=np.uint8),
         }
 
@@ -298,6 +302,7 @@ def drive(reader: MemoryReader, route: LearntRoute, eyes: RobotCamera, start: np
         trace.predicted.append(recalled.index)
         trace.motions.append(recalled.motion)
         trace.from_nearest.append(recalled.from_nearest)
+        trace.activated.append(recalled.activated)
         if recalled.index == route.last or not 0 <= recalled.index < route.last or moves >= driving.max_steps:
             trace.stop = ("end of route" if recalled.index == route.last
                           else "lost" if not 0 <= recalled.index < route.last else "max steps")
@@ -359,6 +364,7 @@ def drive_metrics(trace: Trace, route: LearntRoute, goal_radius_m: float) -> dic
         "max_path_distance_cm": 100 * float(off_path.max()),
         "errors": prediction_errors(np.asarray(trace.predicted)),
         "frames_read_from_nearest": int(sum(trace.from_nearest)),
+        "mean_activated": float(np.mean(trace.activated)),
         "collided": trace.stop == "collision",
         "radius": float(trace.radius),
         "noise": trace.noise,
@@ -457,6 +463,7 @@ def drive_summary(drives: list[dict], case: Case, codec: Codec, route: LearntRou
         "errors": mean("errors"),
         "turns": mean("turns"),
         "frames_read_from_nearest": int(sum(d["frames_read_from_nearest"] for d in drives)),
+        "mean_activated": mean("mean_activated"),
         "collisions": int(sum(d["collided"] for d in drives)),
         "stops": {reason: sum(d["stop"] == reason for d in drives) for reason in STOP_REASONS},
         "radius": mean("radius"),

@@ -45,6 +45,10 @@ def _row(result: CaseResult) -> tuple[str, int, str, str]:
     return m["predict"], _copies(result), m["motion_source"], result.record["case"]["recipe"]
 
 
+def _rounded(value: float | None) -> float | None:
+    return None if value is None else round(value, 1)
+
+
 def _mode_rank(mode: str) -> int:
     return _MODE_ORDER.index(mode) if mode in _MODE_ORDER else len(_MODE_ORDER)
 
@@ -73,6 +77,7 @@ def drive_table(results: list[CaseResult]) -> pd.DataFrame:
             "step_backs_per_drive": round(m["errors"], 2),
             "turns_per_drive": round(m["turns"], 2),
             "reads_from_nearest": m["frames_read_from_nearest"],
+            "mean_activated": _rounded(m.get("mean_activated")),  # absent from results of before it was kept
             "collisions": m["collisions"],
             "stopped": ", ".join(f"{reason} {count}" for reason, count in m["stops"].items() if count),
             "radius": round(m["radius"], 1),
@@ -94,6 +99,7 @@ def drive_runs_table(results: list[CaseResult]) -> pd.DataFrame:
                 "mean_path_distance_cm": round(d["mean_path_distance_cm"], 2),
                 "max_path_distance_cm": round(d["max_path_distance_cm"], 2),
                 "step_backs": d["errors"], "reads_from_nearest": d["frames_read_from_nearest"],
+                "mean_activated": _rounded(d.get("mean_activated")),
                 "frames": d["frames"], "radius": round(d["radius"], 1),
             })
     return pd.DataFrame(rows)
@@ -104,7 +110,7 @@ _SUMMARY_HEADERS = {
     "success_pct": "Success %", "ci95_pct": "95 % CI (Wilson)", "steps_vs_route": "Steps / route",
     "mean_path_distance_cm": "Mean off path (cm)", "max_path_distance_cm": "Max off path (cm)",
     "final_distance_to_goal_cm": "End to goal (cm)", "step_backs_per_drive": "Step backs / drive",
-    "turns_per_drive": "Turns / drive", "reads_from_nearest": "Reads from nearest", "collisions": "Collisions",
+    "turns_per_drive": "Turns / drive", "reads_from_nearest": "Reads from nearest", "mean_activated": "Activated (mean)", "collisions": "Collisions",
     "stopped": "Stopped by", "radius": "Radius (mean)",
 }
 
@@ -138,7 +144,9 @@ def _render_summary(parts: tuple[pd.DataFrame, dict[str, str]], fmt: str) -> str
     lines += ["Success: the loop stopped at the route's last view within the goal radius of it. The interval is "
               "the Wilson score interval over the case's drives. Distances off path: from each pose a view was "
               "grabbed at (and the final one) to the learnt route's polyline, averaged per drive, then over "
-              "the drives. Step backs: the predicted index falling back (the paper's prediction error).", ""]
+              "the drives. Step backs: the predicted index falling back (the paper's prediction error). Activated: the "
+              "locations within the reading radius per read (reads from nearest: none held data). The loop, its "
+              "noise and stopping rules: docs/simulation.md, \"The closed-loop drive\".", ""]
     return "\n".join(lines)
 
 
