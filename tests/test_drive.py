@@ -8,6 +8,7 @@ the report and the CLI.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from pathlib import Path
@@ -63,6 +64,7 @@ def _case(**protocol) -> Case:
 
 # ---- a straight corridor in the arena ----
 
+@functools.cache  # one corridor for all tests: read only
 def _corridor_eyes() -> RobotCamera:
     """The shipped arena with a corridor of two textured walls along y = 0.4 from x = 0.3 to 1.6."""
     rng = np.random.default_rng(7)
@@ -77,6 +79,7 @@ def _corridor_eyes() -> RobotCamera:
 CORRIDOR_VIEWS = 20
 
 
+@functools.cache
 def _corridor_route(labels: bytes = b"F") -> tuple[LearntRoute, Sequence]:
     """Learn the corridor: 20 views 4.6 cm apart heading east, each item's motion `labels` (cycled)."""
     eyes = _corridor_eyes()
