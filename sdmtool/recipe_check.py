@@ -56,7 +56,9 @@ def check_runs(outline: DatasetOutline, dataset, protocol) -> list[str]:
             run_index(labels_only, ref, key)
         except DatasetError as exc:
             problems.append(str(exc))
-    if dataset.test == "rest" and len(outline.labels) < 2:
+    # The closed-loop drive makes its own test runs in the simulator; the other protocols read some.
+    reads_tests = protocol is None or protocol.name != "navigation-closed-loop"
+    if reads_tests and dataset.test == "rest" and len(outline.labels) < 2:
         problems.append("dataset.test: no test runs; the dataset has only the learning run")
     return problems
 

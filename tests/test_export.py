@@ -241,7 +241,7 @@ def hand_made_drive(n: int = 6) -> dict[str, np.ndarray]:
     """The arrays docs say a navigation-closed-loop result holds: two starts along a route."""
     t0 = 1_700_000_000_000_000_000
     route = np.stack([np.linspace(0, 2, 5), np.zeros(5), np.zeros(5)], axis=1)
-    arrays = {"drive/route_pose": route}
+    arrays = {"learnt/pose": route}
     for s, start in enumerate(("a", "b")):
         arrays[f"drive/{start}/time_ns"] = t0 + np.arange(n, dtype=np.int64) * 250_000_000 + s
         arrays[f"drive/{start}/pose"] = np.stack([np.linspace(0, 2, n), np.full(n, 0.1 * s), np.linspace(0, 0.5, n)], axis=1)
@@ -264,7 +264,7 @@ def test_drive_export_is_a_3d_scene_with_the_views(tmp_path):
     }
     assert content["counts"]["/drive/route"] == 1 and all(content["counts"][f"/drive/b/{w}"] == 6 for w in ("pose", "tf", "view", "step"))
     (_, route), = content["messages"]["/drive/route"]
-    assert [p.position.x for p in route.poses] == arrays["drive/route_pose"][:, 0].tolist()
+    assert [p.position.x for p in route.poses] == arrays["learnt/pose"][:, 0].tolist()
     _, pose = content["messages"]["/drive/b/pose"][5]
     assert (pose.pose.position.x, pose.pose.position.y) == (2.0, 0.1)
     assert pose.pose.orientation.z == pytest.approx(np.sin(0.25)) and pose.frame_id == "world"
@@ -396,7 +396,7 @@ def test_cli_info_lists_an_exported_files_topics(results, tmp_path):
 LAYOUT = Path(__file__).resolve().parent.parent / "docs" / "foxglove-layout.json"
 # The layout names the reference runs (recipes/table4.toml); here they stand for the test's runs.
 LAYOUT_RUNS = {"lizard_repeat1": "t1", "pa10_noisy": "noisy", "pa10_starts_near_0": "start-near_0",
-               "pa10_starts_far_0": "start-near_1", "0": "a"}
+               "pa10_starts_far_0": "start-near_1", "route-0": "a"}
 
 
 def layout_references(node) -> list[str]:
@@ -437,6 +437,8 @@ def test_the_foxglove_layout_names_only_topics_and_fields_the_export_writes(resu
     assert len(references) > 20
     table4 = (LAYOUT.parent.parent / "recipes" / "table4.toml").read_text()
     assert all(f'"{label}"' in table4 for label in ("lizard_repeat1", "pa10_noisy", "pa10_starts_near", "pa10_starts_far"))
+    drive_recipe = (LAYOUT.parent.parent / "recipes" / "drive.toml").read_text()
+    assert 'name = "route"' in drive_recipe  # the layout's drive, route-0, is the first from the route's own start
     for reference in references:
         topic, _, field_path = reference.partition(".")
         mapped = "/".join(LAYOUT_RUNS.get(p, p) for p in topic.split("/"))

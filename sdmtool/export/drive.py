@@ -1,10 +1,9 @@
 """Closed-loop drive (protocol `navigation-closed-loop`, issue 14) -> a 3D scene and camera views.
 
-The drive protocol is being written beside this export; this module reads the arrays it is
-expected to store (names to reconcile when both land):
+It reads the arrays `sdmtool.experiments.drive` stores (among others):
 
-    drive/route_pose             (m, 3) float64  the learnt route: x, y (m), yaw (rad) per view
-    drive/<start>/time_ns        (n,) int64      time of each step, increasing
+    learnt/pose                  (m, 3) float64  the learnt route: x, y (m), yaw (rad) per view
+    drive/<start>/time_ns        (n,) int64      simulated grab time of each view, increasing
     drive/<start>/pose           (n, 3) float64  the robot's x, y, yaw at each step
     drive/<start>/predicted_index (n,) int       the index the memory predicted at each step
     drive/<start>/view           (n, H, W) uint8 the camera view the robot saw at each step
@@ -82,7 +81,7 @@ def drive_starts(arrays: dict[str, np.ndarray]) -> list[str]:
 
 def drive(inp: ExportInput) -> Drive:
     """Check a drive result's arrays; what its export shows."""
-    route = inp.array(f"{PREFIX}route_pose", (None, 3))
+    route = inp.array("learnt/pose", (None, 3))
     starts = drive_starts(inp.arrays)
     if not starts:
         raise inp.fail(f"its arrays hold no drive (no {PREFIX}<start>/pose)")
