@@ -230,3 +230,90 @@ def test_bad_items_are_refused():
         numbers.write(np.array([1.0, 300.0]))
     with pytest.raises(MemoryParameterError, match="value_range"):
         SDM(storage="numbers", item_width=2, radius=2, n_locations=4)
+
+
+def reference_recall(mem: SDM, cue: np.ndarray) -> dict:
+    """The documented read rule in plain numpy, one cue at a time (the per-query code the
+    batched kernels replaced): activation nearest first with ties by lower index, the held
+    ones, the nearest written location as fallback, thresholds with the seeded tie bits."""
+    d = mem.distances(cue)
+    writes = mem.writes_
+    radius = mem.radius
+    if mem.k is not None:
+        radius = np.partition(d, min(mem.k, d.size) - 1)[min(mem.k, d.size) - 1]
+    within = np.flatnonzero(d <= radius)
+    active = within[np.argsort(d[within], kind="stable")][: mem.k]
+    held = active[writes[active] > 0]
+    fallback = held.size == 0
+    if fallback:
+        written = np.flatnonzero(writes > 0)
+        held = written[[np.argmin(d[written])]]
+    contents = mem.contents_
+
+    def read_out(rows):
+        if mem.storage == "numbers":
+            mean = contents[rows].astype(np.float64).mean(axis=0)
+            if mem.number_dtype_ == np.uint8:
+                return np.clip(np.rint(mean), 0, 255).astype(np.uint8)
+            return mean
+        sums = contents[rows].astype(np.int64).sum(axis=0)
+        twice = 2 * sums - (rows.size if mem.storage == "bits" else 0)
+        return np.where(twice > 0, 1, np.where(twice == 0, mem.tie_bits_, 0)).astype(np.uint8)
+
+    return {"data": read_out(held), "closest": read_out(held[:1]), "indices": held,
+            "distances": d[held], "closest_index": int(held[0]),
+            "closest_distance": d[held[0]].item(), "n_activated": int(active.size),
+            "fallback": bool(fallback)}
+
+
+def random_memory(storage: str, seed: int, **extra) -> tuple[SDM, np.ndarray]:
+    """A uniform memory of 400 locations, 150 items written, and 150 cues: short addresses so
+    that distances tie, widths that leave tail bits after the last whole 64-bit word, and by
+    seed a radius from a few locations in reach (fallbacks) to all of them (400 rows summed)."""
+    rng = np.random.default_rng(seed)
+    width = [203, 70, 1001, 7][seed % 4]
+    reach = [-3.0, -0.5, 0.5, 99.0][seed % 4]  # standard deviations of a random distance
+    kwargs = dict(storage=storage, item_width=width, n_locations=400, seed=seed, copies=2)
+    if storage == "numbers":
+        dtype = ["uint8", "float64"][seed % 2]
+        kwargs.update(number_dtype=dtype, value_range=(0, 255), alpha=0.5,
+                      radius=min(255.0 * width, 85.0 * width + reach * 60 * width ** 0.5))
+        items = rng.integers(0, 256, (150, width)).astype(dtype)
+    else:
+        kwargs.update(radius=int(min(width, width / 2 + reach * width ** 0.5 / 2)))
+        items = rng.integers(0, 2, (150, width), dtype=np.uint8)
+    kwargs.update(extra)
+    mem = SDM(**kwargs)
+    mem.write_many(items)
+    cues = items.copy()
+    cues[::2] = rng.permuted(cues[::2], axis=1)  # half of them far from every item
+    return mem, cues
+
+
+@pytest.mark.parametrize("storage", ["bits", "counters", "numbers"])
+@pytest.mark.parametrize("k", [None, 1, 7, 500])
+@pytest.mark.parametrize("threads", [False, True])
+def test_batched_reads_equal_the_per_cue_numpy_rule(kernel_path, monkeypatch, storage, k,
+                                                    threads):
+    from sdmtool.memory import kernels
+
+    if threads:  # the threaded kernels, which only large memories take otherwise
+        monkeypatch.setattr(kernels, "PARALLEL_MIN_WORK", 0)
+    seen = {"fallback": 0, "held": 0, "most rows": 0}
+    for seed in range(4):
+        mem, cues = random_memory(storage, seed, k=k)
+        batched = mem.read_many(cues)
+        assert len(batched) == len(cues)
+        for cue, recall in zip(cues, batched, strict=True):
+            expected = reference_recall(mem, cue)
+            single = mem.read(cue)
+            for got in (recall, single):
+                for field, value in expected.items():
+                    np.testing.assert_array_equal(getattr(got, field), value, err_msg=field)
+                assert got.data.dtype == expected["data"].dtype
+                assert got.indices.dtype == np.int64
+                assert got.distances.dtype == mem.distances(cue).dtype
+            seen["fallback" if recall.fallback else "held"] += 1
+            seen["most rows"] = max(seen["most rows"], recall.indices.size)
+    if k is None:  # both branches of the rule, and sums past the 255-row uint8 counts
+        assert seen["fallback"] and seen["held"] and seen["most rows"] > 255, seen

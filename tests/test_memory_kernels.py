@@ -245,3 +245,60 @@ def test_benchmark_radius_honours_the_activation_fraction(width):
     for fraction in (0.001, 0.01, 0.1, 0.3):
         r = radius_for(width, fraction)
         assert r == sum(c <= fraction for c in cdf) - 1, fraction
+
+
+@settings(max_examples=25, deadline=None)
+@given(width=st.integers(1, 700), sizes=st.lists(st.integers(1, 600), min_size=1, max_size=5),
+       seed=st.integers(0, 2**32 - 1))
+def test_block_read_outs_equal_numpy_thresholds(width, sizes, seed):
+    # Each query's rows (repeats allowed) summed and thresholded; the closest row read alone.
+    rng = np.random.default_rng(seed)
+    bits = rng.integers(0, 2, (40, width), dtype=np.uint8)
+    counters = rng.integers(-2, 3, (40, width)).astype(np.int8)
+    tie_bits = rng.integers(0, 2, width, dtype=np.uint8)
+    held = rng.integers(0, 40, sum(sizes)).astype(np.int64)
+    n_held = np.array(sizes, np.int64)
+    starts = np.concatenate([[0], np.cumsum(n_held)[:-1]]).astype(np.int64)
+    vector = kernels.PATH == "vector"
+    packed = np.packbits(bits, axis=1, bitorder="little")
+    for data, read_outs, values, offset in (
+            (packed, (kernels.bits_read_outs, kernels.bits_read_outs_parallel), bits, True),
+            (counters, (kernels.counters_read_outs, kernels.counters_read_outs_parallel),
+             counters, False)):
+        for read_out in read_outs:
+            out = np.empty((len(sizes), width), np.uint8)
+            closest = np.empty_like(out)
+            read_out(data, held, starts, n_held, vector, tie_bits, out, closest)
+            for j, (start, size) in enumerate(zip(starts, sizes, strict=True)):
+                for rows, got in ((held[start: start + size], out[j]),
+                                  (held[start: start + 1], closest[j])):
+                    twice = 2 * values[rows].astype(np.int64).sum(axis=0) - (
+                        rows.size if offset else 0)
+                    np.testing.assert_array_equal(
+                        got, np.where(twice > 0, 1, np.where(twice == 0, tie_bits, 0)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 300), m=st.integers(1, 6), limit=st.integers(1, 300),
+       seed=st.integers(0, 2**32 - 1))
+def test_block_activation_equals_numpy(n, m, limit, seed):
+    # Distances with many ties (and NaNs for floats), some locations holding nothing.
+    rng = np.random.default_rng(seed)
+    writes = rng.integers(0, 2, n) * rng.integers(0, 3, n)
+    writes[rng.integers(0, n)] = 1
+    for d in (rng.integers(0, 12, (m, n)),
+              np.where(rng.random((m, n)) < 0.1, np.nan, rng.integers(0, 12, (m, n)) / 2)):
+        radii = rng.integers(-1, 13, m).astype(np.float64)
+        for activate in (kernels.activate_many, kernels.activate_many_parallel):
+            held, starts, n_held, n_active, fallback = activate(d, radii, limit, writes)
+            for j in range(m):
+                within = np.flatnonzero(d[j] <= radii[j])
+                active = within[np.argsort(d[j, within], kind="stable")][:limit]
+                expected = active[writes[active] > 0]
+                assert n_active[j] == active.size
+                assert fallback[j] == (expected.size == 0)
+                if expected.size == 0:
+                    written = np.flatnonzero(writes > 0)
+                    expected = written[[np.nanargmin(d[j, written])]] if not np.all(
+                        np.isnan(d[j, written])) else written[:1]
+                np.testing.assert_array_equal(held[starts[j]: starts[j] + n_held[j]], expected)

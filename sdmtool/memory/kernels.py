@@ -57,6 +57,8 @@ INT16_FLUSH_ROWS = 256
 VECTOR_TILE_ROWS = 64
 # Bytes summed in int32 by the vector L1 scan before widening (255 * 2**23 < 2**31).
 L1_CHUNK = 1 << 23
+# Rows ahead of the one compared that a vector single-query scan asks the caches for.
+PREFETCH_ROWS = 2
 # Work (uint64 words or bytes scanned) above which a scan runs on all threads.
 PARALLEL_MIN_WORK = 1 << 21
 
@@ -158,6 +160,78 @@ def _add_abs_diff(typingctx, acc, x, y):
         negative = builder.icmp_signed("<", d, ir.Constant(i32, 0))
         return builder.add(total, builder.select(negative, builder.neg(d), d))
     return types.int32(types.int32, types.uint8, types.uint8), codegen
+
+
+@intrinsic
+def _prefetch(typingctx, array, index):
+    """Ask for the cache line holding ``array[index]`` (1-D) ahead of use: LLVM's
+    ``llvm.prefetch`` (read, keep in all levels). A hint only: it never faults."""
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fn = builder.module.declare_intrinsic(
+            "llvm.prefetch", fnty=ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]))
+        address = builder.bitcast(builder.gep(data, [args[1]]), i8p)
+        builder.call(fn, [address, ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+    return types.none(array, types.intp), codegen
+
+
+def _bits_as_bytes(context, builder, row_type, row, word):
+    # The 64 bits of the little-endian uint64 at bytes 8 * word of a uint8 row, as 64 bytes of
+    # 0/1 (bit i -> byte i): on AVX-512 one kmovq and one vpmovm2b.
+    data = context.make_array(row_type)(context, builder, row).data
+    i64 = ir.IntType(64)
+    start = builder.gep(data, [builder.mul(word, ir.Constant(i64, 8))])
+    bits = builder.load(builder.bitcast(start, i64.as_pointer()), align=1)
+    mask = builder.bitcast(bits, ir.VectorType(ir.IntType(1), 64))
+    return builder.zext(mask, ir.VectorType(ir.IntType(8), 64))
+
+
+def _bytes_at(context, builder, array_type, array, word):
+    # Pointer to the 64 bytes array[64 * word:] as one <64 x i8> vector.
+    data = context.make_array(array_type)(context, builder, array).data
+    start = builder.gep(data, [builder.mul(word, ir.Constant(ir.IntType(64), 64))])
+    return builder.bitcast(start, ir.VectorType(ir.IntType(8), 64).as_pointer())
+
+
+@intrinsic
+def _store_word_bits(typingctx, out, row, word):
+    """out[64 * word + i] = bit i of row's uint64 number ``word`` (uint8 arrays, no bounds
+    check: the caller keeps 64 * word + 64 <= out.shape[0] and 8 * word + 8 <= row.shape[0])."""
+    def codegen(context, builder, signature, args):
+        out_type, row_type, _ = signature.args
+        value = _bits_as_bytes(context, builder, row_type, args[1], args[2])
+        builder.store(value, _bytes_at(context, builder, out_type, args[0], args[2]), align=1)
+        return context.get_dummy_value()
+    return types.none(out, row, types.intp), codegen
+
+
+def _add_words_codegen(context, builder, signature, args):
+    # counts[64 * word:][:64] += the bits of each row's uint64 number ``word`` (see below).
+    counts_type, row_type = signature.args[0], signature.args[1]
+    word = args[-1]
+    target = _bytes_at(context, builder, counts_type, args[0], word)
+    total = builder.load(target, align=1)
+    for row in args[1:-1]:
+        total = builder.add(total, _bits_as_bytes(context, builder, row_type, row, word))
+    builder.store(total, target, align=1)
+    return context.get_dummy_value()
+
+
+@intrinsic
+def _add_word_bits(typingctx, counts, row, word):
+    """counts[64 * word + i] += bit i of row's uint64 number ``word`` (uint8 arrays, wrapping;
+    no bounds check, as :func:`_store_word_bits`)."""
+    return types.none(counts, row, types.intp), _add_words_codegen
+
+
+@intrinsic
+def _add_word_bits4(typingctx, counts, r0, r1, r2, r3, word):
+    """As :func:`_add_word_bits` for four rows: one load and one store of the counts serve
+    four rows."""
+    return types.none(counts, r0, r1, r2, r3, types.intp), _add_words_codegen
 
 
 # ------------------------------------------------------------- scalar path (Zen 1, AVX2)
@@ -439,10 +513,27 @@ def _vector_rows4_hamming4(a0, a1, a2, a3, q0, q1, q2, q3):
 
 
 @njit(cache=True)
+def _prefetch_row(row):
+    for w in range(0, row.shape[0], 8):  # one request per 64-byte line
+        _prefetch(row, w)
+
+
+@njit(cache=True)
+def _vector_scan_rows(addresses, query, out, start, stop):
+    # A single query streams the rows from DRAM; the hardware prefetcher alone left the scan at
+    # 1.45x the read-only bound, asking for row i + PREFETCH_ROWS while row i is compared
+    # brought it to 1.3x (measured: docs/memory.md).
+    n = addresses.shape[0]
+    for i in range(start, stop):
+        if i + PREFETCH_ROWS < n:
+            _prefetch_row(addresses[i + PREFETCH_ROWS])
+        out[i] = _vector_row_hamming(addresses[i], query)
+
+
+@njit(cache=True)
 def vector_hamming_scan(addresses, query, out):
     """out[i] = Hamming distance between packed rows addresses[i] and query (one thread)."""
-    for i in range(addresses.shape[0]):
-        out[i] = _vector_row_hamming(addresses[i], query)
+    _vector_scan_rows(addresses, query, out, 0, addresses.shape[0])
 
 
 @njit(cache=True, parallel=True)
@@ -451,8 +542,7 @@ def vector_hamming_scan_parallel(addresses, query, out):
     n = addresses.shape[0]
     n_tiles = (n + TILE_ROWS - 1) // TILE_ROWS
     for t in prange(n_tiles):
-        for i in range(t * TILE_ROWS, min(n, (t + 1) * TILE_ROWS)):
-            out[i] = _vector_row_hamming(addresses[i], query)
+        _vector_scan_rows(addresses, query, out, t * TILE_ROWS, min(n, (t + 1) * TILE_ROWS))
 
 
 @njit(cache=True)
@@ -598,51 +688,79 @@ def vector_write_counters(counters, rows, signs, low, high):
 
 
 @njit(cache=True)
-def _vector_add_bit_planes(planes, row):
-    # planes[i, m] counts bit i of byte m: a shift, a mask and a byte add per bit, 64 bytes per
-    # 512-bit operation, no multiply (the scalar path spreads each byte with a 64-bit multiply).
-    _vector_width_512()
-    p0 = planes[0]
-    p1 = planes[1]
-    p2 = planes[2]
-    p3 = planes[3]
-    p4 = planes[4]
-    p5 = planes[5]
-    p6 = planes[6]
-    p7 = planes[7]
-    one = np.uint8(1)
-    for m in range(row.shape[0]):
-        x = row[m]
-        p0[m] += x & one
-        p1[m] += (x >> np.uint8(1)) & one
-        p2[m] += (x >> np.uint8(2)) & one
-        p3[m] += (x >> np.uint8(3)) & one
-        p4[m] += (x >> np.uint8(4)) & one
-        p5[m] += (x >> np.uint8(5)) & one
-        p6[m] += (x >> np.uint8(6)) & one
-        p7[m] += x >> np.uint8(7)
+def _aligned_zeros(n):
+    # uint8 zeros starting on a 64-byte boundary: each 512-bit store then stays in one cache
+    # line (split stores made the bit counting 35 % slower).
+    buffer = np.zeros(n + 64, dtype=np.uint8)
+    start = (-buffer.ctypes.data) % 64
+    return buffer[start: start + n]
 
 
 @njit(cache=True)
-def _vector_flush_bit_planes(total, planes):
-    for m in range(planes.shape[1]):
+def _add_tail_bits(counts, row, first_byte):
+    # The bytes after the last whole uint64 of a row, bit by bit.
+    for m in range(first_byte, row.shape[0]):
+        x = row[m]
         for i in range(8):
-            total[8 * m + i] += np.int32(planes[i, m])
-    planes[:] = 0
+            counts[8 * m + i] += (x >> np.uint8(i)) & np.uint8(1)
+
+
+@njit(cache=True)
+def _vector_count_bit_rows(packed, rows, counts):
+    """counts[b] += number of rows r in rows (at most 255) whose packed bit b is set; uint8
+    counts in bit order, 8 * packed.shape[1] of them: each 64 bits of a row become 64 byte
+    lanes of 0/1 added to the counts, four rows per pass (asking for the next rows ahead with
+    :func:`_prefetch_row` made it slower)."""
+    n_words = packed.shape[1] // 8
+    n = rows.shape[0]
+    full = n - n % 4
+    for k in range(0, full, 4):
+        r0 = packed[rows[k]]
+        r1 = packed[rows[k + 1]]
+        r2 = packed[rows[k + 2]]
+        r3 = packed[rows[k + 3]]
+        for w in range(n_words):
+            _add_word_bits4(counts, r0, r1, r2, r3, w)
+    for k in range(full, n):
+        row = packed[rows[k]]
+        for w in range(n_words):
+            _add_word_bits(counts, row, w)
+    for k in range(n):
+        _add_tail_bits(counts, packed[rows[k]], 8 * n_words)
 
 
 @njit(cache=True)
 def vector_sum_packed_bit_rows(packed, rows, total):
     """total[b] = number of rows r in rows whose packed bit b is set (little bit order).
 
-    Eight planes of byte-wide counters, flushed every 255 rows before a count could overflow.
-    ``total`` has 8 * packed.shape[1] entries.
+    uint8 counts in bit order (see :func:`_vector_count_bit_rows`), added to ``total`` every
+    255 rows before a count could overflow. ``total`` has 8 * packed.shape[1] entries.
     """
-    planes = np.zeros((8, packed.shape[1]), dtype=np.uint8)
+    counts = _aligned_zeros(8 * packed.shape[1])
     for start in range(0, rows.shape[0], 255):
-        for k in range(start, min(rows.shape[0], start + 255)):
-            _vector_add_bit_planes(planes, packed[rows[k]])
-        _vector_flush_bit_planes(total, planes)
+        _vector_count_bit_rows(packed, rows[start: start + 255], counts)
+        for b in range(counts.shape[0]):
+            total[b] += counts[b]
+            counts[b] = 0
+
+
+@njit(cache=True)
+def _vector_bits_read_out(data, rows, tie_bits, out):
+    # Up to 255 rows: the uint8 counts are thresholded as they are (2 c > n is c > n // 2,
+    # 2 c == n is n even and c == n // 2), no int32 sums.
+    n = rows.shape[0]
+    if n > 255:
+        counts = np.zeros(8 * data.shape[1], dtype=np.int32)
+        vector_sum_packed_bit_rows(data, rows, counts)
+        threshold_sums(counts, n, tie_bits, out)
+        return
+    counts8 = _aligned_zeros(8 * data.shape[1])
+    _vector_count_bit_rows(data, rows, counts8)
+    half = np.uint8(n // 2)
+    even = np.uint8(1 - n % 2)
+    for b in range(out.shape[0]):
+        c = counts8[b]
+        out[b] = (c > half) | ((c == half) & (even & tie_bits[b]) != 0)
 
 
 # --------------------------------------------------------------------- both paths alike
@@ -683,6 +801,176 @@ def threshold_sums(sums, n_rows, tie_bits, out):
     for j in range(out.shape[0]):
         v = np.int32(2) * sums[j] - n
         out[j] = np.uint8(v > 0) | (np.uint8(v == 0) & tie_bits[j])  # branch-free: vectorises
+
+
+# ----------------------------------------------------- reading a block of queries at once
+# A read (sdm.SDM.read / read_many) after the scan: activation, then the read-out of the
+# activated locations that hold data. Per query in Python this cost as much as a third of the
+# batched scan (np.flatnonzero, argsort, a kernel call and temporaries per query, one thread);
+# here a whole block of queries goes through one call, on all threads for large blocks.
+
+@njit(cache=True)
+def _count_within(d, radius, writes):
+    # (locations within the radius, slots the query needs: those of them that hold data, or 1
+    # for the fallback row).
+    n_in = 0
+    n_held = 0
+    for i in range(d.shape[0]):
+        inside = d[i] <= radius
+        n_in += inside
+        n_held += inside & (writes[i] > 0)
+    return n_in, max(n_held, 1)
+
+
+@njit(cache=True)
+def _activate_one(d, radius, n_in, limit, writes, held):
+    """One query: the first ``limit`` of its ``n_in`` locations within ``radius``, nearest
+    first (ties: lower index first), that hold data go to ``held``; none: the nearest location
+    that holds data (ties: lower index). Returns (number held, number activated, fallback)."""
+    n = d.shape[0]
+    within = np.empty(n_in, dtype=np.int64)
+    k = 0
+    for i in range(n):
+        if d[i] <= radius:
+            within[k] = i
+            k += 1
+    order = np.argsort(d[within], kind="mergesort")  # stable: equal distances by index
+    n_active = min(n_in, limit)
+    n_held = 0
+    for o in range(n_active):
+        i = within[order[o]]
+        if writes[i] > 0:
+            held[n_held] = i
+            n_held += 1
+    if n_held:
+        return n_held, n_active, False
+    best = -1
+    for i in range(n):
+        # NaN distances lose against any number (as in np.partition).
+        if writes[i] > 0 and (best < 0 or d[i] < d[best] or (d[best] != d[best]
+                                                               and d[i] == d[i])):
+            best = i
+    held[0] = best
+    return 1, n_active, True
+
+
+@njit(cache=True)
+def activate_many(d, radii, limit, writes):
+    """Activation for each row j of the (m, n) distance block ``d``: within ``radii[j]``, at
+    most ``limit`` of them. The caller makes sure some location holds data.
+
+    Returns (held, starts, n_held, n_active, fallback): query j's locations that hold data are
+    ``held[starts[j]: starts[j] + n_held[j]]`` (see :func:`_activate_one`)."""
+    m = d.shape[0]
+    n_in = np.empty(m, dtype=np.int64)
+    starts = np.zeros(m + 1, dtype=np.int64)
+    for j in range(m):
+        n_in[j], room = _count_within(d[j], radii[j], writes)
+        starts[j + 1] = starts[j] + room
+    held = np.empty(starts[m], dtype=np.int64)
+    n_held = np.empty(m, dtype=np.int64)
+    n_active = np.empty(m, dtype=np.int64)
+    fallback = np.empty(m, dtype=np.bool_)
+    for j in range(m):
+        n_held[j], n_active[j], fallback[j] = _activate_one(
+            d[j], radii[j], n_in[j], limit, writes, held[starts[j]: starts[j + 1]])
+    return held, starts[:m], n_held, n_active, fallback
+
+
+@njit(cache=True, parallel=True)
+def activate_many_parallel(d, radii, limit, writes):
+    """As :func:`activate_many`, queries split over the threads."""
+    m = d.shape[0]
+    n_in = np.empty(m, dtype=np.int64)
+    room = np.empty(m, dtype=np.int64)
+    for j in prange(m):
+        n_in[j], room[j] = _count_within(d[j], radii[j], writes)
+    starts = np.zeros(m + 1, dtype=np.int64)
+    starts[1:] = np.cumsum(room)
+    held = np.empty(starts[m], dtype=np.int64)
+    n_held = np.empty(m, dtype=np.int64)
+    n_active = np.empty(m, dtype=np.int64)
+    fallback = np.empty(m, dtype=np.bool_)
+    for j in prange(m):
+        n_held[j], n_active[j], fallback[j] = _activate_one(
+            d[j], radii[j], n_in[j], limit, writes, held[starts[j]: starts[j + 1]])
+    return held, starts[:m], n_held, n_active, fallback
+
+
+@njit(cache=True)
+def _unpack_bits(packed_row, out):
+    # out[b] = bit b of the packed row (little bit order), out.shape[0] bits: 64 at a time,
+    # the rest bit by bit.
+    n_words = min(out.shape[0] // 64, packed_row.shape[0] // 8)
+    for w in range(n_words):
+        _store_word_bits(out, packed_row, w)
+    for b in range(64 * n_words, out.shape[0]):
+        out[b] = (packed_row[b >> 3] >> np.uint8(b & 7)) & np.uint8(1)
+
+
+@njit(cache=True)
+def _bits_read_out(data, rows, vector, tie_bits, out):
+    # More than half the rows hold 1 -> 1, exactly half -> the tie bit; one row: its bits.
+    if rows.shape[0] == 1:
+        _unpack_bits(data[rows[0]], out)
+        return
+    if vector:
+        _vector_bits_read_out(data, rows, tie_bits, out)
+        return
+    counts = np.zeros(8 * data.shape[1], dtype=np.int32)
+    scalar_sum_packed_bit_rows(data, rows, counts)
+    threshold_sums(counts, rows.shape[0], tie_bits, out)
+
+
+@njit(cache=True)
+def _counters_read_out(data, rows, vector, tie_bits, out):
+    # The sign of the column sums, the tie bit where a sum is 0.
+    counts = np.zeros(data.shape[1], dtype=np.int32)
+    if vector:
+        vector_sum_counter_rows(data, rows, counts)
+    else:
+        scalar_sum_counter_rows(data, rows, counts)
+    threshold_sums(counts, 0, tie_bits, out)
+
+
+@njit(cache=True)
+def bits_read_outs(data, held, starts, n_held, vector, tie_bits, data_out, closest_out):
+    """For each query j of an :func:`activate_many` result: data_out[j] read from all its rows,
+    closest_out[j] from its first (nearest) row; packed bit rows. ``vector``: which path's
+    sum kernel."""
+    for j in range(data_out.shape[0]):
+        rows = held[starts[j]: starts[j] + n_held[j]]
+        _bits_read_out(data, rows, vector, tie_bits, data_out[j])
+        _unpack_bits(data[rows[0]], closest_out[j])
+
+
+@njit(cache=True, parallel=True)
+def bits_read_outs_parallel(data, held, starts, n_held, vector, tie_bits, data_out,
+                            closest_out):
+    """As :func:`bits_read_outs`, queries split over the threads."""
+    for j in prange(data_out.shape[0]):
+        rows = held[starts[j]: starts[j] + n_held[j]]
+        _bits_read_out(data, rows, vector, tie_bits, data_out[j])
+        _unpack_bits(data[rows[0]], closest_out[j])
+
+
+@njit(cache=True)
+def counters_read_outs(data, held, starts, n_held, vector, tie_bits, data_out, closest_out):
+    """As :func:`bits_read_outs`, for int8 counter rows."""
+    for j in range(data_out.shape[0]):
+        rows = held[starts[j]: starts[j] + n_held[j]]
+        _counters_read_out(data, rows, vector, tie_bits, data_out[j])
+        _counters_read_out(data, rows[:1], vector, tie_bits, closest_out[j])
+
+
+@njit(cache=True, parallel=True)
+def counters_read_outs_parallel(data, held, starts, n_held, vector, tie_bits, data_out,
+                                closest_out):
+    """As :func:`counters_read_outs`, queries split over the threads."""
+    for j in prange(data_out.shape[0]):
+        rows = held[starts[j]: starts[j] + n_held[j]]
+        _counters_read_out(data, rows, vector, tie_bits, data_out[j])
+        _counters_read_out(data, rows[:1], vector, tie_bits, closest_out[j])
 
 
 # ------------------------------------------------------------------------- dispatch

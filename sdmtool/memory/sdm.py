@@ -490,51 +490,73 @@ class SDM:
         vectors = self._as_vectors(cue, "cue")
         if vectors.shape[0] != 1:
             _fail("memory read() takes one cue; use read_many() for several.")
-        return self._recall(self._scan(self._addresses_of(vectors))[0])
+        return self._recall(self._scan(self._addresses_of(vectors)))[0]
 
     def read_many(self, cues) -> list[Recall]:
         """One Recall per cue; the distances are scanned in blocked batches."""
         vectors = self._as_vectors(cues, "cues")
         recalls = []
         for s in range(0, vectors.shape[0], SCAN_BATCH):
-            for d in self._scan(self._addresses_of(vectors[s: s + SCAN_BATCH])):
-                recalls.append(self._recall(d))
+            recalls.extend(self._recall(self._scan(self._addresses_of(vectors[s: s + SCAN_BATCH]))))
         return recalls
 
-    def _recall(self, d: np.ndarray) -> Recall:
-        writes = self._writes[: self.n_locations_]
-        active = self._nearest(d, self.k) if self.k is not None else self._within(d, self.radius)
-        held = active[writes[active] > 0]
-        fallback = held.size == 0
-        if fallback:
-            written = np.flatnonzero(writes > 0)
-            if written.size == 0:
-                raise EmptyMemoryError("memory holds no data yet: write before reading.")
-            held = written[self._nearest(d[written], 1)]
-        closest = int(held[0])
-        return Recall(data=self._read_out(held), closest=self._read_out(held[:1]),
-                      indices=held, distances=d[held], closest_index=closest,
-                      closest_distance=d[closest].item(), n_activated=int(active.size),
-                      fallback=bool(fallback))
+    def _recall(self, d: np.ndarray) -> list[Recall]:
+        """One Recall per row of the (m, n_locations_) distance block ``d``: activation and
+        read-out for the whole block in a few kernel calls (kernels.activate_many ...)."""
+        n = self.n_locations_
+        writes = self._writes[:n]
+        if not writes.any():
+            raise EmptyMemoryError("memory holds no data yet: write before reading.")
+        m = d.shape[0]
+        if self.k is None:
+            radii = np.full(m, self.radius, dtype=np.float64)
+            limit = n
+        else:  # the k nearest: those within the k-th smallest distance, the first k of them
+            limit = min(self.k, n)
+            radii = np.array([np.partition(row, limit - 1)[limit - 1] for row in d],
+                             dtype=np.float64)
+        # Threads where the scan of this block took them.
+        threads = m > 1 and kernels.use_threads(self._addresses[:n].size * m)
+        activate = kernels.activate_many_parallel if threads else kernels.activate_many
+        held, starts, n_held, n_active, fallback = activate(d, radii, limit, writes)
+        data, closest = self._read_outs(held, starts, n_held, threads)
+        recalls = []
+        for j in range(m):
+            rows = held[starts[j]: starts[j] + n_held[j]]
+            first = int(rows[0])
+            recalls.append(Recall(data=data[j], closest=closest[j], indices=rows,
+                                  distances=d[j, rows], closest_index=first,
+                                  closest_distance=d[j, first].item(),
+                                  n_activated=int(n_active[j]), fallback=bool(fallback[j])))
+        return recalls
 
-    def _read_out(self, rows: np.ndarray) -> np.ndarray:
-        width = int(self.item_width)
-        rows = rows.astype(np.int64)
+    def _read_outs(self, held: np.ndarray, starts: np.ndarray, n_held: np.ndarray,
+                   threads: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(m, item_width) read-outs of each query's held rows and of its first (nearest) one."""
+        m = starts.shape[0]
         if self.storage == "numbers":
-            return self._to_number_dtype(self._data[rows].astype(np.float64).mean(axis=0))
-        if self.storage == "bits" and rows.size == 1:  # one row: its bits, no counting
-            return np.unpackbits(self._data[rows[0]], count=width, bitorder="little")
+            data = np.empty((m, int(self.item_width)), dtype=self.number_dtype_)
+            closest = np.empty_like(data)
+            for j in range(m):
+                rows = held[starts[j]: starts[j] + n_held[j]]
+                data[j] = self._mean_of(rows)
+                closest[j] = self._mean_of(rows[:1])
+            return data, closest
+        data = np.empty((m, int(self.item_width)), dtype=np.uint8)
+        closest = np.empty_like(data)
         if self.storage == "bits":
-            counts = np.zeros(self._data.shape[1] * 8, dtype=np.int32)
-            kernels.sum_packed_bit_rows(self._data, rows, counts)
-            n_rows = rows.size  # a bit is 1 when more than half the rows hold 1
+            read_outs = kernels.bits_read_outs_parallel if threads else kernels.bits_read_outs
         else:
-            counts = np.zeros(width, dtype=np.int32)
-            kernels.sum_counter_rows(self._data, rows, counts)
-            n_rows = 0  # the sign of the counter sums
-        out = np.empty(width, dtype=np.uint8)
-        kernels.threshold_sums(counts, n_rows, self.tie_bits_, out)
-        return out
+            read_outs = (kernels.counters_read_outs_parallel if threads
+                         else kernels.counters_read_outs)
+        read_outs(self._data, held, starts, n_held, kernels.PATH == "vector", self.tie_bits_,
+                  data, closest)
+        return data, closest
+
+    def _mean_of(self, rows: np.ndarray) -> np.ndarray:
+        """Arithmetic-mode read-out: the mean of the rows (numpy's sum order, so float64 reads
+        keep their last bits), rounded to nearest for uint8."""
+        return self._to_number_dtype(self._data[rows].astype(np.float64).mean(axis=0))
 
     # ------------------------------------------------------------------------ save / load
 
