@@ -855,6 +855,14 @@ def _activate_one(d, radius, n_in, limit, writes, held):
 
 
 @njit(cache=True)
+def _activation_outputs(starts):
+    # held (room for all queries, from the slot offsets ``starts``), n_held, n_active, fallback.
+    m = starts.shape[0] - 1
+    return (np.empty(starts[m], dtype=np.int64), np.empty(m, dtype=np.int64),
+            np.empty(m, dtype=np.int64), np.empty(m, dtype=np.bool_))
+
+
+@njit(cache=True)
 def activate_many(d, radii, limit, writes):
     """Activation for each row j of the (m, n) distance block ``d``: within ``radii[j]``, at
     most ``limit`` of them. The caller makes sure some location holds data.
@@ -867,10 +875,7 @@ def activate_many(d, radii, limit, writes):
     for j in range(m):
         n_in[j], room = _count_within(d[j], radii[j], writes)
         starts[j + 1] = starts[j] + room
-    held = np.empty(starts[m], dtype=np.int64)
-    n_held = np.empty(m, dtype=np.int64)
-    n_active = np.empty(m, dtype=np.int64)
-    fallback = np.empty(m, dtype=np.bool_)
+    held, n_held, n_active, fallback = _activation_outputs(starts)
     for j in range(m):
         n_held[j], n_active[j], fallback[j] = _activate_one(
             d[j], radii[j], n_in[j], limit, writes, held[starts[j]: starts[j + 1]])
@@ -887,10 +892,7 @@ def activate_many_parallel(d, radii, limit, writes):
         n_in[j], room[j] = _count_within(d[j], radii[j], writes)
     starts = np.zeros(m + 1, dtype=np.int64)
     starts[1:] = np.cumsum(room)
-    held = np.empty(starts[m], dtype=np.int64)
-    n_held = np.empty(m, dtype=np.int64)
-    n_active = np.empty(m, dtype=np.int64)
-    fallback = np.empty(m, dtype=np.bool_)
+    held, n_held, n_active, fallback = _activation_outputs(starts)
     for j in prange(m):
         n_held[j], n_active[j], fallback[j] = _activate_one(
             d[j], radii[j], n_in[j], limit, writes, held[starts[j]: starts[j + 1]])
