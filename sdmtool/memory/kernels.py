@@ -57,8 +57,8 @@ INT16_FLUSH_ROWS = 256
 VECTOR_TILE_ROWS = 64
 # Bytes summed in int32 by the vector L1 scan before widening (255 * 2**23 < 2**31).
 L1_CHUNK = 1 << 23
-# Rows ahead of the one compared that a vector single-query scan asks the caches for.
-PREFETCH_ROWS = 2
+# Words a vector single-query scan compares per step, after asking for those of the next row.
+PREFETCH_WORDS = 256
 # Work (uint64 words or bytes scanned) above which a scan runs on all threads.
 PARALLEL_MIN_WORK = 1 << 21
 
@@ -513,21 +513,29 @@ def _vector_rows4_hamming4(a0, a1, a2, a3, q0, q1, q2, q3):
 
 
 @njit(cache=True)
-def _prefetch_row(row):
-    for w in range(0, row.shape[0], 8):  # one request per 64-byte line
+def _prefetch_words(row, start, stop):
+    for w in range(start, stop, 8):  # one request per 64-byte line
         _prefetch(row, w)
 
 
 @njit(cache=True)
 def _vector_scan_rows(addresses, query, out, start, stop):
     # A single query streams the rows from DRAM; the hardware prefetcher alone left the scan at
-    # 1.45x the read-only bound, asking for row i + PREFETCH_ROWS while row i is compared
-    # brought it to 1.3x (measured: docs/memory.md).
+    # 1.35-1.45x the read-only bound. Each PREFETCH_WORDS words of row i are compared after
+    # asking for the same words of row i + 1, so the requests run just ahead of the loads
+    # (1.21-1.28x with 256 words; 64 was worse than nothing, 128 and 512 a little slower; a
+    # whole row asked for at once was 1.3x at D = 41,064, no better than nothing at D = 82,024:
+    # docs/memory.md).
     n = addresses.shape[0]
+    words = addresses.shape[1]
     for i in range(start, stop):
-        if i + PREFETCH_ROWS < n:
-            _prefetch_row(addresses[i + PREFETCH_ROWS])
-        out[i] = _vector_row_hamming(addresses[i], query)
+        total = 0
+        for w in range(0, words, PREFETCH_WORDS):
+            end = min(words, w + PREFETCH_WORDS)
+            if i + 1 < n:
+                _prefetch_words(addresses[i + 1], w, end)
+            total += _vector_row_hamming(addresses[i, w:end], query[w:end])
+        out[i] = total
 
 
 @njit(cache=True)
