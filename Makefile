@@ -48,7 +48,13 @@ NAVP := $(REC)/navigation_paper
 ARM := $(REC)/manipulation
 PANDA := $(REC)/panda
 PANDA_JOINTS := panda_joint1,panda_joint2,panda_joint3,panda_joint4,panda_joint5,panda_joint6,panda_joint7
-RECIPES := table4 table4_arena replay robustness navigation manipulation encodings radius theory panda panda_closest drive family
+# Longest first, so the parallel lanes below finish together.
+RECIPES := drive table4_arena table4 family encodings theory panda replay robustness panda_closest radius manipulation navigation
+SUBREPORTS := panda panda_closest encodings drive radius manipulation navigation theory family
+# Recipes (and then reports) run side by side, one lane per core: each is its own seeded process,
+# so the lanes change no figure. Their numba threads share the cores: passive OpenMP threads sleep
+# instead of spinning while the other lane's process needs the core.
+REPRODUCE_JOBS ?= $(shell nproc)
 
 reproduce: venv
 	@cd $(REC) && sha256sum --check --quiet ../recordings.sha256 2>/dev/null || { \
@@ -66,10 +72,11 @@ reproduce: venv
 	$(SDM) ingest $(PANDA)/panda_learn $(PANDA)/panda_noisy.bag $(PANDA)/panda_starts_near.bag $(PANDA)/panda_starts_far \
 	  --kind manipulation --joints $(PANDA_JOINTS) --out datasets/panda --force
 	rm -rf results; find reports -mindepth 1 -maxdepth 1 ! -name README.md -exec rm -rf {} +
-	for r in $(RECIPES); do $(SDM) run recipes/$$r.toml --out results --quiet || exit 1; done
+	printf '%s\n' $(RECIPES) | OMP_WAIT_POLICY=PASSIVE xargs -P $(REPRODUCE_JOBS) -I{} \
+	  $(SDM) run recipes/{}.toml --out results --quiet
 	$(SDM) report results/table4 results/table4_arena results/replay results/robustness --out reports --format md,csv,tex
-	for r in navigation manipulation encodings radius theory panda panda_closest drive family; do \
-	  $(SDM) report results/$$r --out reports/$$r --format md,csv || exit 1; done
+	printf '%s\n' $(SUBREPORTS) | OMP_WAIT_POLICY=PASSIVE xargs -P $(REPRODUCE_JOBS) -I{} \
+	  $(SDM) report results/{} --out reports/{} --format md,csv
 
 # A deliberate upgrade (datasets/README.md): resolve the newest versions pyproject.toml allows in a
 # throwaway environment, pin them all in the lock, rebuild .venv from it, then regenerate the

@@ -14,9 +14,11 @@ navigation vectors), with the radius set for about 1 % activation:
 - the machine's read bandwidth and the bound it implies (address bytes per query / bandwidth):
   a 1 GiB probe at the start, and per size the time all threads take just to read the same
   address bytes, timed in the same interleaved rounds (the "bound" column).
-- the chip's own ceiling: a tight xor + popcount loop over data in L1 (bytes compared per second
-  per core, the faster of LLVM's own vector popcount and the avx2 path's byte counts); each
-  batched figure is shown as a share of it, each single scan as a share of the read bound.
+- the chip's own ceiling: tight xor + popcount loops over data in L1 on every thread at once
+  (bytes compared per second per core, the fastest of LLVM's own vector popcount, the avx2
+  path's byte counts and its carry-save adders, one row against one query and against four as
+  the batched kernels do);
+  each batched figure is shown as a share of it, each single scan as a share of the read bound.
 Single queries and batches of 64 (per-query time). ``--quick`` (``python -m benchmarks --quick
 memory``) leaves out the largest size (N = 100,000, D = 82,024), the cold start with numba's
 cache empty, faiss batches with its default batch size and numpy's batch at N = 100,000, and
@@ -41,7 +43,12 @@ from numba import njit, prange
 
 from sdmtool.memory import SDM, kernels
 from sdmtool.memory.kernels import choice
-from sdmtool.memory.kernels.intrinsics import nibble_hamming, popcount64
+from sdmtool.memory.kernels.intrinsics import (
+    harley_seal_hamming4,
+    nibble_hamming,
+    nibble_hamming4,
+    popcount64,
+)
 
 SIZES_N = (10_000, 100_000)
 SIZES_D = (41_064, 82_024)
@@ -164,18 +171,79 @@ def _nibble_xor_popcount(rows, query, times):
     return total
 
 
+@njit(cache=True)
+def _llvm_xor_popcount4(rows, queries, times):
+    # One row against four queries, the batched kernels' own shape: a row load serves four
+    # xor + popcount, so loads do not bound the loop.
+    total = np.uint64(0)
+    for t in range(times):
+        row = rows[t % rows.shape[0]]
+        for w in range(row.shape[0]):
+            x = row[w]
+            total += (popcount64(x ^ queries[0, w]) + popcount64(x ^ queries[1, w])
+                      + popcount64(x ^ queries[2, w]) + popcount64(x ^ queries[3, w]))
+    return total
+
+
+@njit(cache=True)
+def _nibble_xor_popcount4(rows, queries, times):
+    total = 0
+    for t in range(times):
+        d0, d1, d2, d3 = nibble_hamming4(rows[t % rows.shape[0]], queries[0], queries[1],
+                                         queries[2], queries[3])
+        total += d0 + d1 + d2 + d3
+    return total
+
+
+@njit(cache=True)
+def _harley_seal_xor_popcount4(rows, queries, times):
+    # The avx2 path's batched scans (intrinsics.harley_seal_hamming4).
+    total = 0
+    for t in range(times):
+        d0, d1, d2, d3 = harley_seal_hamming4(rows[t % rows.shape[0]], queries[0], queries[1],
+                                              queries[2], queries[3])
+        total += d0 + d1 + d2 + d3
+    return total
+
+
+def _on_every_thread(loop):
+    """``loop`` run by every numba thread at once, each over its own copy of the data (rows[k],
+    queries[k]), on the same OpenMP threads as the kernels: cores that share a physical core or
+    a power budget slow each other down, as in the scans."""
+    @njit(parallel=True)
+    def run_everywhere(rows, queries, times):
+        totals = np.zeros(rows.shape[0], dtype=np.int64)
+        for k in prange(rows.shape[0]):
+            totals[k] = loop(rows[k], queries[k], times)
+        return totals.sum()
+    return run_everywhere
+
+
+_CEILING_LOOPS = {"llvm": (_on_every_thread(_llvm_xor_popcount), 1),
+                  "nibble": (_on_every_thread(_nibble_xor_popcount), 1),
+                  "llvm 1x4": (_on_every_thread(_llvm_xor_popcount4), 4),
+                  "nibble 1x4": (_on_every_thread(_nibble_xor_popcount4), 4),
+                  "harley-seal 1x4": (_on_every_thread(_harley_seal_xor_popcount4), 4)}
+
+
 def xor_popcount_ceiling(repeats: int = 7) -> dict[str, float]:
-    """Bytes compared per second on one core by a tight xor + popcount loop over data in L1
-    (6 rows of 512 words and the query: 28 KB), both popcounts; best of ``repeats``."""
+    """Bytes compared per second per core by tight xor + popcount loops over data in L1
+    (6 rows of 512 words and the queries: 40 KB a thread), run on every thread at once: one row
+    against one query with each popcount, and one row against four queries (the batched
+    kernels' shape) with each; best of ``repeats``. A byte compared is one row byte against
+    one query, as in the batched figures."""
     rng = np.random.default_rng(7)
-    rows = rng.integers(0, 2**63, (6, 512), dtype=np.uint64)
-    query = rng.integers(0, 2**63, 512, dtype=np.uint64)
+    threads = numba.get_num_threads()
+    rows = rng.integers(0, 2**63, (threads, 6, 512), dtype=np.uint64)
+    queries = rng.integers(0, 2**63, (threads, 4, 512), dtype=np.uint64)
     times = 20_000
     out = {}
-    for name, loop in (("llvm", _llvm_xor_popcount), ("nibble", _nibble_xor_popcount)):
-        loop(rows, query, 10)
-        best = min(_timed(lambda loop=loop: loop(rows, query, times)) for _ in range(repeats))
-        out[name] = times * rows.shape[1] * 8 / best
+    for name, (loop, n_queries) in _CEILING_LOOPS.items():
+        q = np.ascontiguousarray(queries[:, 0]) if n_queries == 1 else queries
+        loop(rows, q, 10)
+        best = min(_timed(lambda loop=loop, q=q: loop(rows, q, times))
+                   for _ in range(repeats))
+        out[name] = times * rows.shape[2] * 8 * n_queries / best  # each thread did this much
     return out
 
 
@@ -387,9 +455,11 @@ def run(results: dict) -> None:
                      "cold_start_ms": cold[2],
                      "cold_start_runs_ms": cold, "cold_start_compile_ms": compile_ms,
                      "quick": quick, "sizes": {}}
-    print(f"read bandwidth {bandwidth / 1e9:.1f} GB/s; xor + popcount ceiling, in L1, one core: "
-          f"{ceiling['llvm'] / 1e9:.1f} GB/s (LLVM's popcount), {ceiling['nibble'] / 1e9:.1f} "
-          f"GB/s (byte counts)")
+    print(f"read bandwidth {bandwidth / 1e9:.1f} GB/s; xor + popcount ceiling, in L1, every "
+          f"core busy, GB/s per core: "
+          + ", ".join(f"{v / 1e9:.1f} ({k})" for k, v in ceiling.items())
+          + " (llvm: LLVM's popcount, nibble: the avx2 path's byte counts, harley-seal: its "
+            "carry-save adders; 1x4: one row against four queries)")
     print(f"first-use measurement of the kernel paths: {first_use:.2f} s with numba's cache "
           f"warm ({first_use_warming:.2f} s the first time, compiling or loading every "
           f"candidate); cold start (import + "

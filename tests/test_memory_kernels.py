@@ -303,11 +303,15 @@ def test_block_activation_equals_numpy(n, m, limit, seed):
                 np.testing.assert_array_equal(held[starts[j]: starts[j] + n_held[j]], expected)
 
 
-@pytest.mark.parametrize("words", [1, 3, 4, 5, 123, 124, 125, 128, 129, 249, 642])
+@pytest.mark.parametrize("words", [1, 3, 4, 5, 60, 63, 64, 65, 68, 123, 124, 125, 128, 129, 249,
+                                   642])
 def test_long_rows_cross_every_byte_count_flush(words):
-    # The avx2 path counts bytes over 31 vectors (124 words) before widening: rows of all ones
-    # against zeros put 8 in every byte lane each vector, the most a lane can take (248), and
-    # lengths around 124 words and its multiples end a chunk early, late and exactly.
+    # The avx2 path counts bytes over 31 vectors (124 words) before widening in single scans:
+    # rows of all ones against zeros put 8 in every byte lane each vector, the most a lane can
+    # take (248), and lengths around 124 words and its multiples end a chunk early, late and
+    # exactly. Its batched scans add blocks of 16 vectors (64 words) in carry-save adders, then
+    # the vectors and words after the last block: all ones carry into every adder, and lengths
+    # around 64 words leave no block, one exactly, or one and a rest.
     rng = np.random.default_rng(words)
     addresses = np.full((5, words), 2**64 - 1, np.uint64)
     addresses[1:] = rng.integers(0, 2**64 - 1, (4, words), dtype=np.uint64, endpoint=True)

@@ -2,8 +2,9 @@
 
 For x86-64 CPUs without VPOPCNTDQ (AVX2 only: AMD Zen 1 to 3, Intel Haswell to Comet Lake).
 LLVM's vectorised ctpop there is a nibble lookup widened with vpsadbw at every vector; the scans
-here count bytes over 31 vectors before widening (:func:`nibble_hamming4`), 1 row x 4 queries
-per step. The other kernels (counters, bit read-outs, the L1 scan) are the vector path's own:
+here count bytes over 31 vectors before widening (:func:`nibble_hamming`) in single scans, and
+add 16 vectors at a time in carry-save adders (:func:`harley_seal_hamming4`, 1 row x 4 queries
+per step) in batched scans. The other kernels (counters, bit read-outs, the L1 scan) are the vector path's own:
 LLVM's AVX2 code for them has no popcount to replace. Generic LLVM IR, so it compiles and
 gives the same distances on every CPU; it is fast where vpshufb is.
 """
@@ -17,8 +18,8 @@ from sdmtool.memory.kernels.common import hamming4_words
 from sdmtool.memory.kernels.factory import kernel
 from sdmtool.memory.kernels.intrinsics import (
     WORDS_PER_VECTOR,
+    harley_seal_hamming4,
     nibble_hamming,
-    nibble_hamming4,
     popcount64,
 )
 from sdmtool.memory.kernels.tuning import VECTOR_TILE_ROWS
@@ -34,7 +35,7 @@ def _row_hamming(a, q):
 
 @kernel()
 def _row_hamming4(a, q0, q1, q2, q3):
-    d0, d1, d2, d3 = nibble_hamming4(a, q0, q1, q2, q3)
+    d0, d1, d2, d3 = harley_seal_hamming4(a, q0, q1, q2, q3)
     # The words after the last whole vector.
     t0, t1, t2, t3 = hamming4_words(a, q0, q1, q2, q3, a.shape[0] - a.shape[0] % WORDS_PER_VECTOR)
     return d0 + np.int64(t0), d1 + np.int64(t1), d2 + np.int64(t2), d3 + np.int64(t3)
