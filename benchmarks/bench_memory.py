@@ -185,25 +185,17 @@ def _llvm_xor_popcount4(rows, queries, times):
     return total
 
 
-@njit(cache=True)
-def _nibble_xor_popcount4(rows, queries, times):
-    total = 0
-    for t in range(times):
-        d0, d1, d2, d3 = nibble_hamming4(rows[t % rows.shape[0]], queries[0], queries[1],
-                                         queries[2], queries[3])
-        total += d0 + d1 + d2 + d3
-    return total
-
-
-@njit(cache=True)
-def _harley_seal_xor_popcount4(rows, queries, times):
-    # The avx2 path's batched scans (intrinsics.harley_seal_hamming4).
-    total = 0
-    for t in range(times):
-        d0, d1, d2, d3 = harley_seal_hamming4(rows[t % rows.shape[0]], queries[0], queries[1],
-                                              queries[2], queries[3])
-        total += d0 + d1 + d2 + d3
-    return total
+def _four_query_loop(hamming4):
+    """A tight loop of ``hamming4(row, q0, q1, q2, q3)`` (an avx2 path intrinsic) over the rows."""
+    @njit
+    def loop(rows, queries, times):
+        total = 0
+        for t in range(times):
+            d0, d1, d2, d3 = hamming4(rows[t % rows.shape[0]], queries[0], queries[1],
+                                      queries[2], queries[3])
+            total += d0 + d1 + d2 + d3
+        return total
+    return loop
 
 
 def _on_every_thread(loop):
@@ -222,8 +214,8 @@ def _on_every_thread(loop):
 _CEILING_LOOPS = {"llvm": (_on_every_thread(_llvm_xor_popcount), 1),
                   "nibble": (_on_every_thread(_nibble_xor_popcount), 1),
                   "llvm 1x4": (_on_every_thread(_llvm_xor_popcount4), 4),
-                  "nibble 1x4": (_on_every_thread(_nibble_xor_popcount4), 4),
-                  "harley-seal 1x4": (_on_every_thread(_harley_seal_xor_popcount4), 4)}
+                  "nibble 1x4": (_on_every_thread(_four_query_loop(nibble_hamming4)), 4),
+                  "harley-seal 1x4": (_on_every_thread(_four_query_loop(harley_seal_hamming4)), 4)}
 
 
 def xor_popcount_ceiling(repeats: int = 7) -> dict[str, float]:

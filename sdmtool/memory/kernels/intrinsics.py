@@ -172,14 +172,32 @@ def _data_pointer(context, builder, array_type, array):
     return builder.bitcast(data, _WORDS.as_pointer())
 
 
-def _nibble_codegen(context, builder, signature, args):
-    # sum over whole 4-word vectors v < len // 4 of popcount(a[v] ^ q_k[v]), one per query k.
-    n_queries = len(args) - 1
+def _row_and_queries(context, builder, signature, args):
+    # The row's and each query's data as <4 x i64> pointers, and the row's whole vectors.
     row = _data_pointer(context, builder, signature.args[0], args[0])
     queries = [_data_pointer(context, builder, t, a) for t, a in zip(signature.args[1:], args[1:],
                                                                       strict=True)]
     length = context.make_array(signature.args[0])(context, builder, args[0]).shape
-    n_vectors = builder.sdiv(builder.extract_value(length, 0), ir.Constant(_I64, 4))
+    return row, queries, builder.sdiv(builder.extract_value(length, 0), ir.Constant(_I64, 4))
+
+
+def _lane_sums(context, builder, signature, vectors):
+    # Each query's <4 x i64> count summed over its lanes: one int64, or a tuple of them.
+    totals = []
+    for vector in vectors:
+        total = builder.extract_element(vector, ir.Constant(_I64, 0))
+        for lane in range(1, 4):
+            total = builder.add(total, builder.extract_element(vector, ir.Constant(_I64, lane)))
+        totals.append(total)
+    if len(totals) == 1:
+        return totals[0]
+    return context.make_tuple(builder, signature.return_type, totals)
+
+
+def _nibble_codegen(context, builder, signature, args):
+    # sum over whole 4-word vectors v < len // 4 of popcount(a[v] ^ q_k[v]), one per query k.
+    row, queries, n_vectors = _row_and_queries(context, builder, signature, args)
+    n_queries = len(queries)
     ctpop = builder.module.declare_intrinsic("llvm.ctpop.v32i8",
                                              fnty=ir.FunctionType(_BYTES, [_BYTES]))
     entry = builder.block
@@ -226,17 +244,10 @@ def _nibble_codegen(context, builder, signature, args):
 
     builder.position_at_end(done)
     finals = [builder.phi(_WORDS) for _ in range(n_queries)]
-    totals = []
     for f, w in zip(finals, widened, strict=True):
         f.add_incoming(no_words, entry)
         f.add_incoming(w, chunk_end)
-        total = builder.extract_element(f, zero)
-        for lane in range(1, 4):
-            total = builder.add(total, builder.extract_element(f, ir.Constant(_I64, lane)))
-        totals.append(total)
-    if n_queries == 1:
-        return totals[0]
-    return context.make_tuple(builder, signature.return_type, totals)
+    return _lane_sums(context, builder, signature, finals)
 
 
 def _contiguous_words(*arrays) -> bool:
@@ -303,12 +314,8 @@ def _harley_seal_block(builder, ctpop, state, d):
 def _harley_seal_codegen(context, builder, signature, args):
     # sum over whole 4-word vectors v < len // 4 of popcount(a[v] ^ q_k[v]), one per query k:
     # whole blocks of 16 vectors by carry-save adders, the vectors after them one by one.
-    n_queries = len(args) - 1
-    row = _data_pointer(context, builder, signature.args[0], args[0])
-    queries = [_data_pointer(context, builder, t, a) for t, a in zip(signature.args[1:], args[1:],
-                                                                      strict=True)]
-    length = context.make_array(signature.args[0])(context, builder, args[0]).shape
-    n_vectors = builder.sdiv(builder.extract_value(length, 0), ir.Constant(_I64, 4))
+    row, queries, n_vectors = _row_and_queries(context, builder, signature, args)
+    n_queries = len(queries)
     n_blocks = builder.sdiv(n_vectors, ir.Constant(_I64, _HARLEY_SEAL_BLOCK))
     ctpop = builder.module.declare_intrinsic("llvm.ctpop.v4i64",
                                              fnty=ir.FunctionType(_WORDS, [_WORDS]))
@@ -373,17 +380,10 @@ def _harley_seal_codegen(context, builder, signature, args):
 
     builder.position_at_end(done)
     finals = [builder.phi(_WORDS) for _ in range(n_queries)]
-    totals = []
     for f, c, a in zip(finals, counted, added, strict=True):
         f.add_incoming(c, blocks_done)
         f.add_incoming(a, rest)
-        total = builder.extract_element(f, zero)
-        for lane in range(1, 4):
-            total = builder.add(total, builder.extract_element(f, ir.Constant(_I64, lane)))
-        totals.append(total)
-    if n_queries == 1:
-        return totals[0]
-    return context.make_tuple(builder, signature.return_type, totals)
+    return _lane_sums(context, builder, signature, finals)
 
 
 @intrinsic
