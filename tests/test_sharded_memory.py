@@ -345,7 +345,9 @@ def _shards_placed(client) -> int:
                 self.keys: set[str] = set()
 
             def transition(self, key, start, finish, *args, **kwargs) -> None:
-                if str(key).startswith("Shard-"):
+                # Only keys on their way to run: an earlier test's actor being let go (memory ->
+                # released -> forgotten) after the plugin came is no shard placed now.
+                if str(key).startswith("Shard-") and finish not in ("released", "forgotten"):
                     self.keys.add(str(key))
 
         if ShardKeys.name not in dask_scheduler.plugins:

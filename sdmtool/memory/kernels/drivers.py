@@ -71,42 +71,36 @@ def make_query_tile(path: str, row_hamming, row_hamming4):
     return query_tile
 
 
-def make_single_scan(path: str, scan_rows) -> tuple:
-    """Single-query Hamming scans from ``scan_rows(addresses, query, out, start, stop)``."""
-    @kernel(f"{path}_hamming_scan")
-    def hamming_scan(addresses, query, out):
-        # out[i] = Hamming distance between packed rows addresses[i] and query (one thread).
-        scan_rows(addresses, query, out, 0, addresses.shape[0])
-
-    @kernel(f"{path}_hamming_scan_parallel", parallel=True)
-    def hamming_scan_parallel(addresses, query, out):
-        # The same, rows split over the threads in tiles.
+def _tiled(path: str, name: str, tile, tile_rows: int) -> tuple:
+    """A serial and a parallel kernel that run ``tile(addresses, q, out, start, stop)`` over
+    tiles of ``tile_rows`` rows, in order or split over the threads."""
+    @kernel(f"{path}_{name}")
+    def serial(addresses, q, out):
         n = addresses.shape[0]
-        n_tiles = (n + TILE_ROWS - 1) // TILE_ROWS
-        for t in prange(n_tiles):
-            scan_rows(addresses, query, out, t * TILE_ROWS, min(n, (t + 1) * TILE_ROWS))
+        for start in range(0, n, tile_rows):
+            tile(addresses, q, out, start, min(n, start + tile_rows))
 
-    return hamming_scan, hamming_scan_parallel
+    @kernel(f"{path}_{name}_parallel", parallel=True)
+    def parallel(addresses, q, out):
+        n = addresses.shape[0]
+        n_tiles = (n + tile_rows - 1) // tile_rows
+        for t in prange(n_tiles):
+            tile(addresses, q, out, t * tile_rows, min(n, (t + 1) * tile_rows))
+
+    return serial, parallel
+
+
+def make_single_scan(path: str, scan_rows) -> tuple:
+    """Single-query Hamming scans from ``scan_rows(addresses, query, out, start, stop)``:
+    out[i] = Hamming distance between packed rows addresses[i] and query."""
+    return _tiled(path, "hamming_scan", scan_rows, TILE_ROWS)
 
 
 def make_batched_scan(path: str, hamming_tile, tile_rows: int) -> tuple:
     """Blocked scans out[j, i] = distance of queries[j] to addresses[i], tile by tile, from
     ``hamming_tile(addresses, queries, out, start, stop)``: each tile of address rows is read
     from memory once per batch."""
-    @kernel(f"{path}_hamming_scan_many")
-    def hamming_scan_many(addresses, queries, out):
-        n = addresses.shape[0]
-        for start in range(0, n, tile_rows):
-            hamming_tile(addresses, queries, out, start, min(n, start + tile_rows))
-
-    @kernel(f"{path}_hamming_scan_many_parallel", parallel=True)
-    def hamming_scan_many_parallel(addresses, queries, out):
-        n = addresses.shape[0]
-        n_tiles = (n + tile_rows - 1) // tile_rows
-        for t in prange(n_tiles):
-            hamming_tile(addresses, queries, out, t * tile_rows, min(n, (t + 1) * tile_rows))
-
-    return hamming_scan_many, hamming_scan_many_parallel
+    return _tiled(path, "hamming_scan_many", hamming_tile, tile_rows)
 
 
 def make_l1_scan(path: str, row_l1_uint8) -> tuple:
