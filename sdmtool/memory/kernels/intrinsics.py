@@ -250,27 +250,28 @@ def _nibble_codegen(context, builder, signature, args):
     return _lane_sums(context, builder, signature, finals)
 
 
-def _contiguous_words(*arrays) -> bool:
-    return all(isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C"
-               and a.dtype == types.uint64 for a in arrays)
+def _distances_typed(codegen, row, *queries):
+    # The typing of a row-against-queries intrinsic: contiguous uint64 rows in, one int64
+    # distance per query out (a tuple for several); None (no match) for other arrays.
+    if not all(isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C"
+               and a.dtype == types.uint64 for a in (row, *queries)):
+        return None
+    out = types.int64 if len(queries) == 1 else types.UniTuple(types.int64, len(queries))
+    return out(row, *queries), codegen
 
 
 @intrinsic
 def nibble_hamming(typingctx, a, q):
     """Hamming distance over the whole 4-word vectors of contiguous uint64 rows ``a`` and ``q``
     (the caller adds the last ``len % 4`` words), by byte popcounts (see above)."""
-    if not _contiguous_words(a, q):
-        return None
-    return types.int64(a, q), _nibble_codegen
+    return _distances_typed(_nibble_codegen, a, q)
 
 
 @intrinsic
 def nibble_hamming4(typingctx, a, q0, q1, q2, q3):
     """As :func:`nibble_hamming` for one row against four queries: each row vector is loaded
     once for the four (measured: 1 row x 4 queries, 2 x 4, 4 x 2 and 1 x 8 within 2 %)."""
-    if not _contiguous_words(a, q0, q1, q2, q3):
-        return None
-    return types.UniTuple(types.int64, 4)(a, q0, q1, q2, q3), _nibble_codegen
+    return _distances_typed(_nibble_codegen, a, q0, q1, q2, q3)
 
 
 # ------------------------------------------ the AVX2 path's batched popcount (Harley-Seal)
@@ -387,16 +388,6 @@ def _harley_seal_codegen(context, builder, signature, args):
 
 
 @intrinsic
-def harley_seal_hamming(typingctx, a, q):
-    """As :func:`nibble_hamming`, by carry-save adders (see above)."""
-    if not _contiguous_words(a, q):
-        return None
-    return types.int64(a, q), _harley_seal_codegen
-
-
-@intrinsic
 def harley_seal_hamming4(typingctx, a, q0, q1, q2, q3):
     """As :func:`nibble_hamming4`, by carry-save adders (see above)."""
-    if not _contiguous_words(a, q0, q1, q2, q3):
-        return None
-    return types.UniTuple(types.int64, 4)(a, q0, q1, q2, q3), _harley_seal_codegen
+    return _distances_typed(_harley_seal_codegen, a, q0, q1, q2, q3)
