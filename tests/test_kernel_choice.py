@@ -5,8 +5,10 @@ No timings are asserted: only which path was taken, from where, and how often it
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -92,6 +94,19 @@ def test_another_cpu_or_library_version_gets_a_file_of_its_own(cache, monkeypatc
     other["versions"]["numba"] = "0.0.1"
     assert choice.cache_file(key) != choice.cache_file(other)
     assert choice.cache_file(key).parent == cache
+
+
+def test_an_edited_kernel_source_is_measured_again_a_touched_one_is_not(tmp_path):
+    # The digest follows the kernels' files by content: a developer's edit gets a new choice,
+    # a fresh checkout (same bytes, other file times) keeps the one measured.
+    folder = tmp_path / "kernels"
+    shutil.copytree(Path(choice.__file__).parent, folder, ignore=shutil.ignore_patterns("__pycache__"))
+    assert choice.kernel_sources_digest(folder) == choice.kernel_sources_digest()
+    os.utime(folder / "avx2.py", (1, 1))
+    assert choice.kernel_sources_digest(folder) == choice.kernel_sources_digest()
+    (folder / "avx2.py").write_text((folder / "avx2.py").read_text() + "# edited\n")
+    assert choice.kernel_sources_digest(folder) != choice.kernel_sources_digest()
+    assert choice.cpu_key()["kernels"] == choice.kernel_sources_digest()
 
 
 def test_the_variable_forces_every_family_without_measuring(cache, measurements):

@@ -97,12 +97,23 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def kernel_sources_digest(folder: Path | None = None) -> str:
+    """The kernels' source files, by content: an edited kernel is measured again (a checkout
+    with other file times is not; that is the package's version to a user)."""
+    digest = hashlib.sha256()
+    for path in sorted((folder or Path(__file__).parent).glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
 def cpu_key() -> dict:
-    """What a measured choice holds for: this CPU and the libraries that compiled the code."""
+    """What a measured choice holds for: this CPU, the kernels' source and the libraries that
+    compiled it."""
     from sdmtool import __version__
 
     return {"format": CACHE_FORMAT, "cpu": cpu_model(), "llvm_cpu": llvm.get_host_cpu_name(),
             "machine": platform.machine(), "features": sorted(target_features()),
+            "kernels": kernel_sources_digest(),
             "versions": {"sdmtool": __version__, "numba": numba.__version__,
                          "llvmlite": llvmlite.__version__, "numpy": np.__version__,
                          "python": platform.python_version()}}
