@@ -54,7 +54,7 @@ SUBREPORTS := panda panda_closest encodings drive radius manipulation navigation
 # Recipes (and then reports) run side by side, one lane per core: each is its own seeded process,
 # so the lanes change no figure. Their numba threads share the cores: passive OpenMP threads sleep
 # instead of spinning while the other lane's process needs the core.
-REPRODUCE_JOBS ?= $(shell nproc)
+REPRODUCE_JOBS ?= $(shell nproc 2>/dev/null || getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
 
 reproduce: venv
 	@cd $(REC) && sha256sum --check --quiet ../recordings.sha256 2>/dev/null || { \
