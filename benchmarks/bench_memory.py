@@ -17,8 +17,8 @@ navigation vectors), with the radius set for about 1 % activation:
 - the chip's own ceiling: tight xor + popcount loops over data in L1 on every thread at once
   (bytes compared per second per core, the fastest of LLVM's own vector popcount, the avx2
   path's byte counts and its carry-save adders, one row against one query and against four as
-  the batched kernels do);
-  each batched figure is shown as a share of it, each single scan as a share of the read bound.
+  the batched kernels do); each batched figure is shown as a share of it, each single scan as a
+  share of the read bound.
 Single queries and batches of 64 (per-query time). ``--quick`` (``python -m benchmarks --quick
 memory``) leaves out the largest size (N = 100,000, D = 82,024), the cold start with numba's
 cache empty, faiss batches with its default batch size and numpy's batch at N = 100,000, and

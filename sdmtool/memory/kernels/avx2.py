@@ -4,8 +4,8 @@ For x86-64 CPUs without VPOPCNTDQ (AVX2 only: AMD Zen 1 to 3, Intel Haswell to C
 LLVM's vectorised ctpop there is a nibble lookup widened with vpsadbw at every vector; the scans
 here count bytes over 31 vectors before widening (:func:`nibble_hamming`) in single scans, and
 add 16 vectors at a time in carry-save adders (:func:`harley_seal_hamming4`, 1 row x 4 queries
-per step) in batched scans. The other kernels (counters, bit read-outs, the L1 scan) are the vector path's own:
-LLVM's AVX2 code for them has no popcount to replace. Generic LLVM IR, so it compiles and
+per step) in batched scans. The other kernels (counters, bit read-outs, the L1 scan) are the
+vector path's own: LLVM's AVX2 code for them has no popcount to replace. Generic LLVM IR, so it compiles and
 gives the same distances on every CPU; it is fast where vpshufb is.
 """
 

@@ -279,7 +279,8 @@ def nibble_hamming4(typingctx, a, q0, q1, q2, q3):
 # AVX2 instructions", 2018): 16 vectors of row ^ query are added bitwise into running ones,
 # twos, fours and eights vectors (15 adders of 5 logic operations), and only the sixteens are
 # popcounted, once per 16 vectors, instead of a nibble lookup per vector. With each row vector
-# loaded once for four queries it is 1.10x the byte counts above in L1 on the AMD EPYC (Zen 3).
+# loaded once for four queries, in L1 on the AMD EPYC (Zen 3), it is 1.14x the byte counts above
+# on one thread and 1.04x with both cores busy (benchmarks/bench_memory.py's ceiling loops).
 
 _HARLEY_SEAL_BLOCK = 16  # vectors per block
 
@@ -290,23 +291,23 @@ def _carry_save(builder, a, x, y):
     return builder.or_(builder.and_(a, x), builder.and_(u, y)), builder.xor(u, y)
 
 
+def _four_into_twos(builder, ones, twos, d):
+    # Four vectors added into the running ones and twos: (the fours carried out, ones, twos).
+    twos_a, ones = _carry_save(builder, ones, d[0], d[1])
+    twos_b, ones = _carry_save(builder, ones, d[2], d[3])
+    fours, twos = _carry_save(builder, twos, twos_a, twos_b)
+    return fours, ones, twos
+
+
 def _harley_seal_block(builder, ctpop, state, d):
     # One block of 16 vectors into a query's (ones, twos, fours, eights, sixteens' popcount).
     ones, twos, fours, eights, total = state
     b = builder
-    twos_a, ones = _carry_save(b, ones, d[0], d[1])
-    twos_b, ones = _carry_save(b, ones, d[2], d[3])
-    fours_a, twos = _carry_save(b, twos, twos_a, twos_b)
-    twos_a, ones = _carry_save(b, ones, d[4], d[5])
-    twos_b, ones = _carry_save(b, ones, d[6], d[7])
-    fours_b, twos = _carry_save(b, twos, twos_a, twos_b)
+    fours_a, ones, twos = _four_into_twos(b, ones, twos, d[0:4])
+    fours_b, ones, twos = _four_into_twos(b, ones, twos, d[4:8])
     eights_a, fours = _carry_save(b, fours, fours_a, fours_b)
-    twos_a, ones = _carry_save(b, ones, d[8], d[9])
-    twos_b, ones = _carry_save(b, ones, d[10], d[11])
-    fours_a, twos = _carry_save(b, twos, twos_a, twos_b)
-    twos_a, ones = _carry_save(b, ones, d[12], d[13])
-    twos_b, ones = _carry_save(b, ones, d[14], d[15])
-    fours_b, twos = _carry_save(b, twos, twos_a, twos_b)
+    fours_a, ones, twos = _four_into_twos(b, ones, twos, d[8:12])
+    fours_b, ones, twos = _four_into_twos(b, ones, twos, d[12:16])
     eights_b, fours = _carry_save(b, fours, fours_a, fours_b)
     sixteens, eights = _carry_save(b, eights, eights_a, eights_b)
     return [ones, twos, fours, eights, b.add(total, b.call(ctpop, [sixteens]))]
