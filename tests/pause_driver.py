@@ -9,6 +9,7 @@ MARKER and sleeps; the test waits for MARKER, then signals the process.
 
 from __future__ import annotations
 
+import faulthandler
 import functools
 import importlib
 import os
@@ -26,7 +27,12 @@ def pause_at(target: str, when: str, nth: int, marker: Path) -> None:
 
     def pause() -> None:
         marker.write_text(str(os.getpid()))
-        time.sleep(120)
+        # Short sleeps, not one long one: a signal that lands after the marker is written but
+        # before the sleep's system call starts only sets Python's flag (no EINTR), and one
+        # time.sleep(120) would run to its end before the handler raises. Each short sleep's
+        # return runs a pending handler.
+        for _ in range(1200):
+            time.sleep(0.1)
 
     @functools.wraps(original)
     def paused(*args, **kwargs):
@@ -48,6 +54,7 @@ if __name__ == "__main__":
     # starts background jobs (`make test &`, `nohup ... &`) with SIGINT ignored, which a child keeps.
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # a test that times out asks for the stacks
     pause_at(target, when, int(nth), Path(marker))
     from sdmtool.cli import main
 

@@ -43,8 +43,11 @@ def interrupted(tmp_path: Path, target: str, when: str, nth: int, args: list[str
     try:
         out, err = proc.communicate(timeout=60)
     except subprocess.TimeoutExpired:
+        os.kill(proc.pid, signal.SIGUSR1)  # pause_driver's faulthandler: every thread's stack to stderr
+        time.sleep(1)
         os.killpg(proc.pid, signal.SIGKILL)
-        raise
+        out, err = proc.communicate()
+        pytest.fail(f"the command had not ended 60 s after {signal.Signals(signum).name}; its stacks:\n{err[-6000:]}")
     done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     done.pid = proc.pid
     return done
