@@ -9,38 +9,26 @@ the locations with four cues per step, so each location's two rows are read once
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
-from sdmtool.memory.kernels import popcount64, use_threads
+from sdmtool.memory.kernels import use_threads
+from sdmtool.memory.kernels.common import make_sums4, masked_xor_count
+from sdmtool.memory.kernels.factory import kernel
 
 TILE_ROWS = 32  # locations per tile: their rows stay in L1/L2 while the batch passes over them
 
+_masked_sums4 = make_sums4("masked_sums4", masked_xor_count)
 
-@njit(cache=True)
+
+@kernel()
 def _masked1(v, m, q):
     s = np.uint64(0)
     for w in range(v.shape[0]):
-        s += popcount64((q[w] ^ v[w]) & m[w])
+        s += masked_xor_count(v[w], m[w], q[w])
     return np.int64(s)
 
 
-@njit(cache=True)
-def _masked4(v, m, q0, q1, q2, q3):
-    s0 = np.uint64(0)
-    s1 = np.uint64(0)
-    s2 = np.uint64(0)
-    s3 = np.uint64(0)
-    for w in range(v.shape[0]):
-        a = v[w]
-        b = m[w]
-        s0 += popcount64((q0[w] ^ a) & b)
-        s1 += popcount64((q1[w] ^ a) & b)
-        s2 += popcount64((q2[w] ^ a) & b)
-        s3 += popcount64((q3[w] ^ a) & b)
-    return np.int64(s0), np.int64(s1), np.int64(s2), np.int64(s3)
-
-
-@njit(cache=True)
+@kernel()
 def _tile(values, masks, queries, out, start, stop):
     n_q = queries.shape[0]
     full = n_q - n_q % 4
@@ -48,16 +36,16 @@ def _tile(values, masks, queries, out, start, stop):
         v = values[i]
         m = masks[i]
         for j in range(0, full, 4):
-            d0, d1, d2, d3 = _masked4(v, m, queries[j], queries[j + 1], queries[j + 2], queries[j + 3])
-            out[j, i] = d0
-            out[j + 1, i] = d1
-            out[j + 2, i] = d2
-            out[j + 3, i] = d3
+            d0, d1, d2, d3 = _masked_sums4(v, m, queries[j], queries[j + 1], queries[j + 2], queries[j + 3], 0)
+            out[j, i] = np.int64(d0)
+            out[j + 1, i] = np.int64(d1)
+            out[j + 2, i] = np.int64(d2)
+            out[j + 3, i] = np.int64(d3)
         for j in range(full, n_q):
             out[j, i] = _masked1(v, m, queries[j])
 
 
-@njit(cache=True)
+@kernel()
 def masked_scan_many(values, masks, queries, out):
     """out[j, i] = popcount((queries[j] ^ values[i]) & masks[i]); one thread."""
     n = values.shape[0]
@@ -65,7 +53,7 @@ def masked_scan_many(values, masks, queries, out):
         _tile(values, masks, queries, out, start, min(n, start + TILE_ROWS))
 
 
-@njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def masked_scan_many_parallel(values, masks, queries, out):
     """As :func:`masked_scan_many`, tiles split over the threads."""
     n = values.shape[0]

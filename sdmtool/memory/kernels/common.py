@@ -17,24 +17,118 @@ import numpy as np
 from numba import prange
 
 from sdmtool.memory.kernels.factory import kernel
-from sdmtool.memory.kernels.intrinsics import popcount64, store_word_bits
+from sdmtool.memory.kernels.intrinsics import (
+    default_vector_width,
+    popcount64,
+    store_word_bits,
+    vector_width_512,
+)
+from sdmtool.memory.kernels.tuning import INT16_FLUSH_ROWS
+
+
+def make_sums4(name: str, word_count, width_hint=default_vector_width):
+    """``sums4(a, b, q0, q1, q2, q3, start)``: for four queries q_k, the uint64 sums over words
+    w >= start of ``word_count(a[w], b[w], q_k[w])``. Each word of a row (and of its companion
+    ``b``: a mask, or the row again) is loaded once for the four queries. ``width_hint``: a
+    no-op call that may set the loop's vector width (:func:`vector_width_512`)."""
+    @kernel(name)
+    def sums4(a, b, q0, q1, q2, q3, start):
+        width_hint()
+        s0 = s1 = s2 = s3 = np.uint64(0)
+        for w in range(start, a.shape[0]):
+            x = a[w]
+            y = b[w]
+            s0 += word_count(x, y, q0[w])
+            s1 += word_count(x, y, q1[w])
+            s2 += word_count(x, y, q2[w])
+            s3 += word_count(x, y, q3[w])
+        return s0, s1, s2, s3
+
+    return sums4
 
 
 @kernel()
+def xor_count(x, _same, q):
+    """Hamming's word distance (the second word is the row's own, unused)."""
+    return popcount64(x ^ q)
+
+
+@kernel()
+def masked_xor_count(values, mask, q):
+    """The selected coordinates where ``q`` differs from ``values``: Jaeckel's distance."""
+    return popcount64((q ^ values) & mask)
+
+
+_hamming_sums4 = make_sums4("hamming_sums4", xor_count)
+
+
+@kernel(inline="always")  # inlined where it is called: no call layer of its own
 def hamming4_words(a, q0, q1, q2, q3, start):
     """The Hamming distances of a[start:] to q0[start:] ... q3[start:] (uint64 sums): the words
-    a path's 4-query row function leaves after its last whole step."""
-    s0 = np.uint64(0)
-    s1 = np.uint64(0)
-    s2 = np.uint64(0)
-    s3 = np.uint64(0)
-    for w in range(start, a.shape[0]):
-        x = a[w]
-        s0 += popcount64(x ^ q0[w])
-        s1 += popcount64(x ^ q1[w])
-        s2 += popcount64(x ^ q2[w])
-        s3 += popcount64(x ^ q3[w])
-    return s0, s1, s2, s3
+    a path's 4-query row function leaves after its last whole step (from 0: the whole row)."""
+    return _hamming_sums4(a, a, q0, q1, q2, q3, start)
+
+
+@kernel()
+def _add_int8_row(acc, row):
+    vector_width_512()
+    for j in range(row.shape[0]):
+        acc[j] += row[j]
+
+
+@kernel()
+def _add_int8_rows4(acc, r0, r1, r2, r3):
+    # Four rows per pass over the int16 sums: a quarter of the loads and stores of acc.
+    vector_width_512()
+    for j in range(acc.shape[0]):
+        acc[j] += (np.int16(r0[j]) + np.int16(r1[j])) + (np.int16(r2[j]) + np.int16(r3[j]))
+
+
+@kernel()
+def _flush_int16(total, acc):
+    vector_width_512()
+    for j in range(acc.shape[0]):
+        total[j] += acc[j]
+        acc[j] = 0
+
+
+@kernel()
+def sum_counter_rows(counters, rows, total):
+    """total[j] = sum of counters[r, j] over r in rows (int8 in, int16 partial sums, int32 out).
+
+    One kernel for every path: LLVM vectorises these loops for any CPU (the 512-bit hint is a
+    no-op where vectors are narrower), and no path needs a popcount here."""
+    acc = np.zeros(counters.shape[1], dtype=np.int16)
+    n = rows.shape[0]
+    for start in range(0, n, INT16_FLUSH_ROWS):
+        stop = min(n, start + INT16_FLUSH_ROWS)
+        k = start
+        while k + 4 <= stop:
+            _add_int8_rows4(acc, counters[rows[k]], counters[rows[k + 1]],
+                            counters[rows[k + 2]], counters[rows[k + 3]])
+            k += 4
+        for r in range(k, stop):
+            _add_int8_row(acc, counters[rows[r]])
+        _flush_int16(total, acc)
+
+
+def make_saturating_step(path: str, width_hint=default_vector_width):
+    """``step(row, signs, low, high)``: row[j] += signs[j] (+-1), kept within [low, high].
+    ``width_hint``: as for :func:`make_sums4`."""
+    @kernel(f"{path}_saturating_step")
+    def saturating_step(row, signs, low, high):
+        # int8 lanes throughout (5x faster than widening to int16 and clamping): the step is
+        # +-1, so saturating means keeping the value when it already sits on the bound it moves
+        # toward.
+        width_hint()
+        for j in range(row.shape[0]):
+            v = row[j]
+            s = signs[j]
+            stepped = np.int8(v + s)
+            keep = (s > 0 and v >= high) or (s < 0 and v <= low)
+            row[j] = v if keep else stepped
+
+    return saturating_step
 
 
 @kernel()

@@ -53,6 +53,14 @@ def vector_width_512(typingctx):
 
 
 @intrinsic
+def default_vector_width(typingctx):
+    """A no-op call, in place of :func:`vector_width_512` where LLVM keeps its own preference."""
+    def codegen(context, builder, signature, args):
+        return context.get_dummy_value()
+    return types.none(), codegen
+
+
+@intrinsic
 def add_abs_diff(typingctx, acc, x, y):
     """``acc + |x - y|`` for uint8 ``x``, ``y`` in int32: the shape LLVM's x86 backend turns
     into ``psadbw`` (numba's own int32 arithmetic would widen to int64 and lose it)."""

@@ -1,8 +1,10 @@
-"""The ``scalar`` path (tuned on an AVX2-only AMD Zen 1, kept as it was there).
+"""The ``scalar`` path (tuned on an AVX2-only AMD Zen 1).
 
 The Hamming loops run scalar ``popcnt`` (LLVM's ctpop through :func:`scalar_only`), kept out of
 LLVM's AVX2 vectorisation, which was slower on Zen 1 (256-bit operations split in two); the
-batched scan compares 1 row with 4 queries per step. Counter and bit sums are plain loops.
+batched scan compares 1 row with 4 queries per step. Bit sums are plain loops; the counter
+sums and the counter write are common.py's, shared by every path (the write without the
+512-bit hint).
 """
 
 from __future__ import annotations
@@ -10,10 +12,15 @@ from __future__ import annotations
 import numpy as np
 
 from sdmtool.memory.kernels import drivers
-from sdmtool.memory.kernels.common import hamming4_words, threshold_sums
+from sdmtool.memory.kernels.common import (
+    hamming4_words,
+    make_saturating_step,
+    sum_counter_rows,
+    threshold_sums,
+)
 from sdmtool.memory.kernels.factory import kernel
 from sdmtool.memory.kernels.intrinsics import popcount64, scalar_only
-from sdmtool.memory.kernels.tuning import INT16_FLUSH_ROWS, TILE_ROWS
+from sdmtool.memory.kernels.tuning import TILE_ROWS
 
 
 @kernel()
@@ -81,39 +88,7 @@ def _row_l1_uint8(a, q):
     return total
 
 
-@kernel()
-def _add_int8_row(acc, row):
-    for j in range(row.shape[0]):
-        acc[j] += row[j]
-
-
-@kernel()
-def _flush_int16(total, acc):
-    for j in range(acc.shape[0]):
-        total[j] += acc[j]
-        acc[j] = 0
-
-
-@kernel()
-def sum_counter_rows(counters, rows, total):
-    """total[j] = sum of counters[r, j] over r in rows (int8 in, int16 partial sums, int32 out)."""
-    acc = np.zeros(counters.shape[1], dtype=np.int16)
-    for start in range(0, rows.shape[0], INT16_FLUSH_ROWS):
-        for k in range(start, min(rows.shape[0], start + INT16_FLUSH_ROWS)):
-            _add_int8_row(acc, counters[rows[k]])
-        _flush_int16(total, acc)
-
-
-@kernel()
-def _saturating_step(row, signs, low, high):
-    # int8 lanes throughout (5x faster than widening to int16 and clamping): the step is +-1,
-    # so saturating means keeping the value when it already sits on the bound it moves toward.
-    for j in range(row.shape[0]):
-        v = row[j]
-        s = signs[j]
-        stepped = np.int8(v + s)
-        keep = (s > 0 and v >= high) or (s < 0 and v <= low)
-        row[j] = v if keep else stepped
+_saturating_step = make_saturating_step("scalar")
 
 
 _REPLICATE = np.uint64(0x0101010101010101)

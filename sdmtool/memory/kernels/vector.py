@@ -3,7 +3,8 @@
 Plain loops that LLVM vectorises, on 512-bit registers where the CPU has them (see
 :func:`vector_width_512`): the batched scan holds 4 queries and 4 address rows per step, single
 scans prefetch the next row, the uint8 L1 scan takes the shape LLVM turns into ``psadbw``,
-counter and bit sums add several rows per pass (measurements: docs/memory.md).
+counter and bit sums add several rows per pass (measurements: docs/memory.md; the counter sums
+are common.py's, one kernel for every path).
 """
 
 from __future__ import annotations
@@ -11,7 +12,13 @@ from __future__ import annotations
 import numpy as np
 
 from sdmtool.memory.kernels import drivers
-from sdmtool.memory.kernels.common import threshold_sums
+from sdmtool.memory.kernels.common import (
+    make_saturating_step,
+    make_sums4,
+    sum_counter_rows,
+    threshold_sums,
+    xor_count,
+)
 from sdmtool.memory.kernels.factory import kernel
 from sdmtool.memory.kernels.intrinsics import (
     add_abs_diff,
@@ -22,7 +29,6 @@ from sdmtool.memory.kernels.intrinsics import (
     vector_width_512,
 )
 from sdmtool.memory.kernels.tuning import (
-    INT16_FLUSH_ROWS,
     L1_CHUNK,
     PREFETCH_WORDS,
     VECTOR_TILE_ROWS,
@@ -38,19 +44,12 @@ def _row_hamming(a, q):
     return np.int64(s)
 
 
-@kernel()
+_hamming_sums4 = make_sums4("vector_hamming_sums4", xor_count, vector_width_512)
+
+
+@kernel(inline="always")  # inlined where it is called: no call layer of its own
 def _row_hamming4(a, q0, q1, q2, q3):
-    vector_width_512()
-    s0 = np.uint64(0)
-    s1 = np.uint64(0)
-    s2 = np.uint64(0)
-    s3 = np.uint64(0)
-    for w in range(a.shape[0]):
-        x = a[w]
-        s0 += popcount64(x ^ q0[w])
-        s1 += popcount64(x ^ q1[w])
-        s2 += popcount64(x ^ q2[w])
-        s3 += popcount64(x ^ q3[w])
+    s0, s1, s2, s3 = _hamming_sums4(a, a, q0, q1, q2, q3, 0)
     return np.int64(s0), np.int64(s1), np.int64(s2), np.int64(s3)
 
 
@@ -59,22 +58,10 @@ def _rows4_hamming4(a0, a1, a2, a3, q0, q1, q2, q3):
     # Four address rows against four queries: each vector loaded serves four xor + popcount +
     # add, so the L1 cache delivers 8 loads per 16 (24 of the 32 vector registers in use).
     vector_width_512()
-    s00 = np.uint64(0)
-    s01 = np.uint64(0)
-    s02 = np.uint64(0)
-    s03 = np.uint64(0)
-    s10 = np.uint64(0)
-    s11 = np.uint64(0)
-    s12 = np.uint64(0)
-    s13 = np.uint64(0)
-    s20 = np.uint64(0)
-    s21 = np.uint64(0)
-    s22 = np.uint64(0)
-    s23 = np.uint64(0)
-    s30 = np.uint64(0)
-    s31 = np.uint64(0)
-    s32 = np.uint64(0)
-    s33 = np.uint64(0)
+    s00 = s01 = s02 = s03 = np.uint64(0)
+    s10 = s11 = s12 = s13 = np.uint64(0)
+    s20 = s21 = s22 = s23 = np.uint64(0)
+    s30 = s31 = s32 = s33 = np.uint64(0)
     for w in range(a0.shape[0]):
         x0 = a0[w]
         x1 = a1[w]
@@ -180,55 +167,7 @@ def _row_l1_uint8(a, q):
     return total
 
 
-@kernel()
-def _add_int8_row(acc, row):
-    vector_width_512()
-    for j in range(row.shape[0]):
-        acc[j] += row[j]
-
-
-@kernel()
-def _add_int8_rows4(acc, r0, r1, r2, r3):
-    # Four rows per pass over the int16 sums: a quarter of the loads and stores of acc.
-    vector_width_512()
-    for j in range(acc.shape[0]):
-        acc[j] += (np.int16(r0[j]) + np.int16(r1[j])) + (np.int16(r2[j]) + np.int16(r3[j]))
-
-
-@kernel()
-def _flush_int16(total, acc):
-    vector_width_512()
-    for j in range(acc.shape[0]):
-        total[j] += acc[j]
-        acc[j] = 0
-
-
-@kernel()
-def sum_counter_rows(counters, rows, total):
-    """total[j] = sum of counters[r, j] over r in rows (int8 in, int16 partial sums, int32 out)."""
-    acc = np.zeros(counters.shape[1], dtype=np.int16)
-    n = rows.shape[0]
-    for start in range(0, n, INT16_FLUSH_ROWS):
-        stop = min(n, start + INT16_FLUSH_ROWS)
-        k = start
-        while k + 4 <= stop:
-            _add_int8_rows4(acc, counters[rows[k]], counters[rows[k + 1]],
-                                   counters[rows[k + 2]], counters[rows[k + 3]])
-            k += 4
-        for r in range(k, stop):
-            _add_int8_row(acc, counters[rows[r]])
-        _flush_int16(total, acc)
-
-
-@kernel()
-def _saturating_step(row, signs, low, high):
-    vector_width_512()
-    for j in range(row.shape[0]):
-        v = row[j]
-        s = signs[j]
-        stepped = np.int8(v + s)
-        keep = (s > 0 and v >= high) or (s < 0 and v <= low)
-        row[j] = v if keep else stepped
+_saturating_step = make_saturating_step("vector", vector_width_512)
 
 
 @kernel()
