@@ -49,13 +49,16 @@ NAVP := $(REC)/navigation_paper
 ARM := $(REC)/manipulation
 PANDA := $(REC)/panda
 PANDA_JOINTS := panda_joint1,panda_joint2,panda_joint3,panda_joint4,panda_joint5,panda_joint6,panda_joint7
-# Longest first, so the parallel lanes below finish together.
-RECIPES := drive table4_arena table4 family encodings theory panda replay robustness panda_closest radius manipulation navigation
-SUBREPORTS := panda panda_closest encodings drive radius manipulation navigation theory family
-# Recipes (and then reports) run side by side, one lane per core: each is its own seeded process,
-# so the lanes change no figure. Their numba threads share the cores: passive OpenMP threads sleep
-# instead of spinning while the other lane's process needs the core.
+# The reports: `main` is reports/ itself, of MAIN_RECIPES; each other one is reports/<recipe>/.
+# Recipes and reports run side by side, one lane per core, each report as soon as its recipes are
+# done (a make graph over the stamps in results/.made): each is its own seeded process, so the
+# lanes change no figure. Started longest first (recipe and report together), so the lanes
+# finish together. Their numba threads share the cores: passive OpenMP threads sleep instead of
+# spinning while the other lane's process needs the core.
+MAIN_RECIPES := table4 table4_arena replay robustness
+REPORTS := drive main family panda encodings panda_closest radius theory manipulation navigation
 REPRODUCE_JOBS ?= $(shell nproc 2>/dev/null || getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
+MADE := results/.made
 
 reproduce: venv
 	@cd $(REC) && sha256sum --check --quiet ../recordings.sha256 2>/dev/null || { \
@@ -73,11 +76,22 @@ reproduce: venv
 	$(SDM) ingest $(PANDA)/panda_learn $(PANDA)/panda_noisy.bag $(PANDA)/panda_starts_near.bag $(PANDA)/panda_starts_far \
 	  --kind manipulation --joints $(PANDA_JOINTS) --out datasets/panda --force
 	rm -rf results; find reports -mindepth 1 -maxdepth 1 ! -name README.md -exec rm -rf {} +
-	printf '%s\n' $(RECIPES) | OMP_WAIT_POLICY=PASSIVE xargs -P $(REPRODUCE_JOBS) -I{} \
-	  $(SDM) run recipes/{}.toml --out results --quiet
-	$(SDM) report results/table4 results/table4_arena results/replay results/robustness --out reports --format md,csv,tex
-	printf '%s\n' $(SUBREPORTS) | OMP_WAIT_POLICY=PASSIVE xargs -P $(REPRODUCE_JOBS) -I{} \
-	  $(SDM) report results/{} --out reports/{} --format md,csv
+	mkdir -p $(MADE)
+	OMP_WAIT_POLICY=PASSIVE $(MAKE) --no-print-directory -j $(REPRODUCE_JOBS) \
+	  $(addprefix $(MADE)/report-,$(REPORTS))
+
+.PRECIOUS: $(MADE)/run-%
+$(MADE)/run-%:
+	$(SDM) run recipes/$*.toml --out results --quiet
+	touch $@
+
+$(MADE)/report-main: $(addprefix $(MADE)/run-,$(MAIN_RECIPES))
+	$(SDM) report $(addprefix results/,$(MAIN_RECIPES)) --out reports --format md,csv,tex
+	touch $@
+
+$(MADE)/report-%: $(MADE)/run-%
+	$(SDM) report results/$* --out reports/$* --format md,csv
+	touch $@
 
 # A deliberate upgrade (datasets/README.md): resolve the newest versions pyproject.toml allows in a
 # throwaway environment, pin them all in the lock, rebuild .venv from it, then regenerate the
