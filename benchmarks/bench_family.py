@@ -7,7 +7,8 @@ rounds interleaved over the designs so they see the same machine load; once per 
 (auto, then every path forced): the masked scan of Jaeckel's designs has one path, their
 activation and read-out go through the path's kernels as Kanerva's design does. Radii: Hamming 20,219
 (about 0.1 % of the locations), Jaeckel's designs their own rule (radius 0; selected coordinates
-k = 10, hyperplane k = 3 on cues with 10 % ones, so about 0.1 % fire for each).
+k = 10, hyperplane k = 3 on cues with 10 % ones, so about 0.1 % fire for each); Karlsson's masks
+k = 10 at radius 0 with 10,240 locations (10 whole masks: exactly 10 fire).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from benchmarks.bench_memory import cpu_description
 from sdmtool.memory import SDM, kernels
 
 WIDTH, LOCATIONS, ITEMS, BATCH, ROUNDS = 41_064, 10_000, 20, 64, 5
-DESIGNS = (("hamming", None, 20_219), ("selected-coordinates", 10, 0), ("hyperplane", 3, 0))
+DESIGNS = (("hamming", None, 20_219), ("selected-coordinates", 10, 0), ("hyperplane", 3, 0), ("karlsson", 10, 0))
 
 
 def _cues(rng: np.random.Generator, design: str, n: int) -> np.ndarray:
@@ -56,7 +57,8 @@ def run(results: dict) -> None:
     memories, cues = {}, {}
     for design, k, radius in DESIGNS:
         memory = SDM(storage="counters", item_width=WIDTH, radius=radius, learn_radius=None,
-                     n_locations=LOCATIONS, placement="uniform", seed=1, activation=design,
+                     n_locations=10 * 2 ** k if design == "karlsson" else LOCATIONS,
+                     placement="uniform", seed=1, activation=design,
                      activation_k=k)
         memory.write_many(_cues(rng, design, ITEMS))
         memories[design], cues[design] = memory, _cues(rng, design, BATCH)

@@ -112,8 +112,8 @@ class MemorySpec(_Strict):
     n_locations: int | None = Field(None, ge=1)
     spread: float | None = Field(None, ge=0, description="distance of reallocated copies from their datum's address, in the memory's metric (default: 1 % of the largest possible address distance)")
     seed: int = 0
-    activation: Literal["hamming", "selected-coordinates", "hyperplane"] = Field("hamming", description="which locations a cue fires: Kanerva's Hamming ball, Jaeckel's selected coordinates, Jaeckel's hyperplane design (docs/memory.md, \"The SDM family\"); radii are then in the design's own distance")
-    activation_k: int | None = Field(None, ge=1, description="Jaeckel's designs: selected coordinates per location (default 10 for selected-coordinates, 3 for hyperplane)")
+    activation: Literal["hamming", "selected-coordinates", "hyperplane", "karlsson"] = Field("hamming", description="which locations a cue fires: Kanerva's Hamming ball, Jaeckel's selected coordinates, Jaeckel's hyperplane design, Karlsson's masks with every value (docs/memory.md, \"The SDM family\"); radii are then in the design's own distance")
+    activation_k: int | None = Field(None, ge=1, description="Jaeckel's and Karlsson's designs: selected coordinates per location or mask (default 10 for selected-coordinates and karlsson, 3 for hyperplane)")
     shards: int = Field(1, ge=1, le=4096, description="split the hard locations over this many shards (sdmtool.memory.sharded): Dask actors on the cluster's workers under --scheduler, else in the case's process; the same results as 1 (docs/cluster.md, \"One memory on many workers\")")
 
     @model_validator(mode="after")
@@ -125,9 +125,14 @@ class MemorySpec(_Strict):
         if not isinstance(self.learn_radius, str) and not (math.isfinite(self.learn_radius) and self.learn_radius >= 0):
             raise ValueError("learn_radius must be a finite number >= 0 or \"read\"")
         if self.activation == "hamming" and self.activation_k is not None:
-            raise ValueError("activation_k applies to activation \"selected-coordinates\" or \"hyperplane\" only, got activation \"hamming\"")
+            raise ValueError("activation_k applies to activation \"selected-coordinates\", \"hyperplane\" or \"karlsson\" only, got activation \"hamming\"")
         # The designs' default k (sdmtool.memory.activation.DEFAULT_K, not imported: it loads numba).
-        k = self.activation_k or {"selected-coordinates": 10, "hyperplane": 3}.get(self.activation)
+        k = self.activation_k or {"selected-coordinates": 10, "hyperplane": 3, "karlsson": 10}.get(self.activation)
+        if self.activation == "karlsson":  # the layout its masks fix (activation.karlsson_problem)
+            if self.placement != "uniform":
+                raise ValueError(f"activation \"karlsson\" fixes its locations by its random masks (every value of each mask): expected placement \"uniform\", got {self.placement!r}")
+            if k > 20 or self.n_locations % 2 ** k:
+                raise ValueError(f"activation \"karlsson\" has 2^{k} locations per mask: expected activation_k <= 20 and n_locations a multiple of {2 ** k}, got {self.n_locations}")
         if k is not None and self.spread is not None and self.spread > k:
             raise ValueError(f"spread counts mismatched selected coordinates with activation {self.activation!r}: expected at most activation_k = {k}, got {self.spread!r}")
         if self.shards > 1 and self.activation != "hamming":

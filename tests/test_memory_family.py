@@ -1,4 +1,5 @@
-"""The SDM family: Jaeckel's selected-coordinate and hyperplane designs beside Kanerva's.
+"""The SDM family: Jaeckel's selected-coordinate and hyperplane designs and Karlsson's masks
+beside Kanerva's.
 
 Hand-computed tiny memories (which locations fire is plain from the table), each design's
 activation probability at N = 10,000 against its own formula, reallocation and refusals.
@@ -16,6 +17,8 @@ from sdmtool.memory.activation import (
     DEFAULT_K,
     hamming_probability,
     hyperplane_probability,
+    karlsson_activated,
+    mask_groups,
     selected_probability,
 )
 from sdmtool.memory.activation_kernels import masked_scan_many, masked_scan_many_parallel
@@ -72,6 +75,43 @@ def test_hyperplane_fires_where_the_cue_has_ones_at_all_its_coordinates():
     np.testing.assert_array_equal(mem.distances(CUE), [0, 1, 0, 2])
     assert mem.activate(CUE)[0].tolist() == [0, 2]
     assert mem.activate(CUE, radius=1)[0].tolist() == [0, 2, 1]  # nearest first
+
+
+def test_karlsson_fires_in_each_mask_the_pattern_the_cue_spells():
+    # Two masks, {0, 1} and {2, 5}, each with its four patterns (pattern v: bit i of v at the
+    # mask's i-th coordinate). CUE has (1, 0) on the first -> v = 1, (1, 1) on the second -> v = 3.
+    patterns = [[0, 0], [1, 0], [0, 1], [1, 1]]
+    mem = _tiny("karlsson", 8, [[0, 1]] * 4 + [[2, 5]] * 4, patterns * 2)
+    np.testing.assert_array_equal(mem.distances(CUE), [1, 0, 2, 1, 2, 1, 1, 0])
+    assert mem.activate(CUE)[0].tolist() == [1, 7]
+    assert sorted(mem.activate(CUE, radius=1)[0].tolist()) == [0, 1, 3, 5, 6, 7]
+    assert karlsson_activated(2, 0, 2) == 2 and karlsson_activated(2, 1, 2) == 6
+
+
+def test_karlsson_layout_gives_every_pattern_of_each_mask_once():
+    k, width = 4, 100
+    values, masks = mask_groups(np.random.default_rng(5), 3 * 2 ** k, width, k)
+    bits = lambda packed: np.unpackbits(packed.view(np.uint8), axis=1, bitorder="little")[:, :width]  # noqa: E731
+    v, m = bits(values), bits(masks)
+    for group in range(3):
+        rows = slice(group * 2 ** k, (group + 1) * 2 ** k)
+        coords = np.flatnonzero(m[rows][0])
+        assert coords.size == k and (m[rows] == m[rows][0]).all()  # one mask per group
+        assert not (v[rows] & ~m[rows]).any()  # values only on the mask
+        spelled = (v[rows][:, coords] << np.arange(k)).sum(axis=1)
+        assert spelled.tolist() == list(range(2 ** k))  # location g * 2^k + v spells v
+
+
+@pytest.mark.parametrize("k, radius", [(10, 0), (10, 1), (6, 2)])
+def test_karlsson_fires_the_same_count_for_every_cue(k, radius):
+    # At N = 10,240 or more: Jaeckel's fraction, but exactly, cue by cue (no binomial spread).
+    n = -(-N_LOCATIONS // 2 ** k) * 2 ** k
+    mem = SDM(storage="bits", item_width=WIDTH, radius=radius, n_locations=n, placement="uniform",
+              seed=k + radius, activation="karlsson", activation_k=k)
+    cues = np.random.default_rng(k).integers(0, 2, (N_CUES, WIDTH), dtype=np.uint8)
+    fired = (mem.distances_many(cues) <= radius).sum(axis=1)
+    assert n >= 10_000 and (fired == karlsson_activated(k, radius, n // 2 ** k)).all()
+    assert karlsson_activated(k, radius, n // 2 ** k) == pytest.approx(n * selected_probability(k, radius))
 
 
 @pytest.mark.parametrize("design", ["selected-coordinates", "hyperplane"])
@@ -236,10 +276,20 @@ def test_save_and_load_keep_the_design(tmp_path):
     ({"storage": "bits", "activation": "selected-coordinates", "activation_k": 65}, "[1, 64]"),
     ({"storage": "bits", "activation": "selected-coordinates", "activation_k": 4, "spread": 5}, "at most activation_k"),
     ({"storage": "bits", "activation": "kanerva"}, "must be one of"),
+    ({"storage": "bits", "activation": "karlsson", "activation_k": 4}, "expected placement 'uniform'"),
 ])
 def test_combinations_that_make_no_sense_are_refused(kwargs, words):
     with pytest.raises(MemoryParameterError, match=None) as info:
         SDM(item_width=64, radius=0, placement="reallocation", **kwargs)
+    assert words in str(info.value)
+
+
+@pytest.mark.parametrize("k, n, words", [(4, 24, "positive multiple of 16, got 24"), (4, 8, "multiple of 16"),
+                                         (21, 2 ** 21, "activation_k <= 20")])
+def test_karlsson_needs_whole_masks(k, n, words):
+    with pytest.raises(MemoryParameterError) as info:
+        SDM(storage="bits", item_width=64, radius=0, placement="uniform", n_locations=n,
+            activation="karlsson", activation_k=k)
     assert words in str(info.value)
 
 
@@ -281,7 +331,13 @@ def test_recipe_refuses_activation_k_with_hamming(tmp_path):
 
 def test_recipe_refuses_a_spread_beyond_the_selected_coordinates(tmp_path):
     assert "expected at most activation_k = 3, got 4" in str(refused(tmp_path, "nbc", "hyperplane", "spread = 4"))
-    assert DEFAULT_K == {"selected-coordinates": 10, "hyperplane": 3}  # the recipe's copy of them
+    assert DEFAULT_K == {"selected-coordinates": 10, "hyperplane": 3, "karlsson": 10}  # the recipe's copy of them
+
+
+def test_recipe_refuses_karlsson_without_whole_masks(tmp_path):
+    assert 'expected placement "uniform", got \'reallocation\'' in str(refused(tmp_path, "nbc", "karlsson"))
+    error = refused(tmp_path, "nbc", "karlsson", 'placement = "uniform"\nn_locations = 1000')
+    assert error.exit_code == 2 and "n_locations a multiple of 1024, got 1000" in str(error)
 
 
 def test_family_benchmark_times_every_design_on_every_path(monkeypatch, capsys):
@@ -292,13 +348,15 @@ def test_family_benchmark_times_every_design_on_every_path(monkeypatch, capsys):
     for name, value in {"WIDTH": 200, "LOCATIONS": 300, "ITEMS": 5, "BATCH": 6, "ROUNDS": 1}.items():
         monkeypatch.setattr(bench_family, name, value)
     monkeypatch.setattr(bench_family, "DESIGNS", (("hamming", None, 90), ("selected-coordinates", 4, 0),
-                                                  ("hyperplane", 2, 0)))
+                                                  ("hyperplane", 2, 0), ("karlsson", 3, 0)))
     before, results = kernels.PATH, {}
     bench_family.run(results)
     assert kernels.PATH == before  # the process's own path is put back
     paths = results["family"]["paths"]
     assert list(paths) == ["auto", *kernels.PATHS]
     for per_design in paths.values():
-        assert set(per_design) == {"hamming", "selected-coordinates", "hyperplane"}
+        assert set(per_design) == {"hamming", "selected-coordinates", "hyperplane", "karlsson"}
         assert all(f["single_ms"] > 0 and f["batch64_ms"] > 0 for f in per_design.values())
-    assert capsys.readouterr().out.count("hyperplane") == 1 + len(kernels.PATHS)
+    out = capsys.readouterr().out
+    assert out.count("hyperplane") == out.count("karlsson") == 1 + len(kernels.PATHS)
+    assert results["family"]["paths"]["auto"]["karlsson"]["mean_activated"] == 10  # one per whole mask

@@ -99,7 +99,7 @@ def test_theory_recipe_runs_and_reports(tmp_path):
     for stem in ("theory_designs", "theory_recall_noise", "theory_capacity", "theory_partial_cue"):
         assert (out / f"{stem}.md").exists() and (out / f"{stem}.csv").exists()
     designs = (out / "theory_designs.md").read_text()
-    assert "Within tolerance: 6 of 6" in designs  # hamming x 2, selected x 2, hyperplane x 2
+    assert "Within tolerance: 8 of 8" in designs  # hamming, selected, hyperplane, karlsson x 2 each
     first = (out / "theory_partial_cue.csv").read_bytes()
     # Same recipe, same numbers: a second run into another folder reports the same bytes.
     assert cli.invoke(main, ["run", str(recipe), "--out", str(tmp_path / "r2"), "-q", "-j", "1"]).exit_code == 0
@@ -203,7 +203,7 @@ def test_family_recipe_gives_kanerva_his_own_radius():
     widths = {("navigation-replay", "nbc"): 40_960, ("navigation-replay", "sum-code"): 81_920,
               ("manipulation-closed-loop", "nbc"): 384, ("manipulation-closed-loop", "sum-code"): 3_766}
     recipe = load_recipe(Path(__file__).resolve().parents[1] / "recipes" / "family.toml")
-    kanerva = [c for c in recipe.cases if c.memory.placement == "uniform"]
+    kanerva = [c for c in recipe.cases if c.memory.placement == "uniform" and c.memory.activation == "hamming"]
     assert len(kanerva) == 4
     for case in kanerva:
         width = widths[(case.protocol.name, case.encoding.name)]

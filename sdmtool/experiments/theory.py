@@ -32,6 +32,7 @@ from sdmtool.memory import SDM
 from sdmtool.memory.activation import (
     hamming_probability,
     hyperplane_probability,
+    karlsson_activated,
     selected_probability,
 )
 from sdmtool.recipe import Case
@@ -145,6 +146,7 @@ def _design_points(t) -> list[tuple[str, int | None, int, int | None]]:
     points: list[tuple[str, int | None, int, int | None]] = [("hamming", None, r, None) for r in radii]
     points += [("selected-coordinates", k, r, None) for k in t.selected_k for r in (0, 1)]
     points += [("hyperplane", k, r, t.hyperplane_ones) for k in t.hyperplane_k for r in (0, 1)]
+    points += [("karlsson", k, r, None) for k in t.selected_k for r in (0, 1)]
     return points
 
 
@@ -154,7 +156,9 @@ def designs_check(case: Case) -> list[dict]:
     rows = []
     for number, (design, k, radius, ones) in enumerate(_design_points(t)):
         rng = np.random.default_rng([seed, number])
-        memory = SDM(storage="bits", item_width=t.width, radius=radius, n_locations=t.n_locations,
+        # Karlsson's masks carry 2^k locations each: as many masks as reach n_locations.
+        n = -(-t.n_locations // 2 ** k) * 2 ** k if design == "karlsson" else t.n_locations
+        memory = SDM(storage="bits", item_width=t.width, radius=radius, n_locations=n,
                      placement="uniform", seed=seed + number, activation=design, activation_k=k)
         if ones is None:
             cues = rng.integers(0, 2, size=(t.queries, t.width), dtype=np.uint8)
@@ -168,20 +172,26 @@ def designs_check(case: Case) -> list[dict]:
         elif design == "selected-coordinates":
             expected = selected_probability(k, radius)
             formula = f"sum_(j<={radius}) C({k}, j) / 2^{k}"
-        else:
+        elif design == "hyperplane":
             expected = hyperplane_probability(t.width, ones, k, radius)
             formula = f"sum_(j<={radius}) C({t.width - ones}, j) C({ones}, {k}-j) / C({t.width}, {k})"
+        else:  # the same fraction as Jaeckel's, but exactly so for every cue: no spread at all
+            expected = karlsson_activated(k, radius, n // 2 ** k) / n
+            formula = f"exactly {n // 2 ** k} masks x sum_(j<={radius}) C({k}, j) per cue"
         activated = (memory.distances_many(cues) <= radius).sum(axis=1)
-        trials = t.queries * t.n_locations
+        trials = t.queries * n
         measured = float(activated.sum() / trials)
         stderr = math.sqrt(max(expected * (1 - expected), 1e-12) / trials)
+        within = abs(measured - expected) <= SE_TOLERANCE * stderr
+        if design == "karlsson":
+            within = bool((activated == round(expected * n)).all())
         rows.append({"design": design, "k": k, "radius": radius, "cue_ones": ones, "formula": formula,
                      "expected_fraction": expected, "measured_fraction": measured,
-                     "expected_activated": expected * t.n_locations,
+                     "expected_activated": expected * n,
                      "measured_activated": float(activated.mean()),
                      "standard_errors_apart": abs(measured - expected) / stderr,
-                     "within_tolerance": abs(measured - expected) <= SE_TOLERANCE * stderr,
-                     "locations": t.n_locations, "queries": t.queries})
+                     "within_tolerance": within,
+                     "locations": n, "queries": t.queries})
     return rows
 
 

@@ -9,8 +9,16 @@
 - ``hyperplane``: Jaeckel's hyperplane design (RIACS TR 89.30, 1989), meant for sparse addresses
   (few ones). A location has ``k`` selected coordinates, all with value 1; it fires when the cue
   has a 1 at each of them. Its distance is the number of its coordinates where the cue has a 0.
+- ``karlsson``: Karlsson's modification of Jaeckel's design (R. Karlsson, "A fast activation
+  mechanism for the Kanerva SDM memory", RWC Symposium, 1995). We have not found that paper; a
+  comparison of the designs (Kristoferson, SICS, 1995) says only that in Karlsson's design the
+  random objects are "the masks", not the hard locations. Our reading, which is our choice: each
+  random mask of ``k`` coordinates carries all 2^k value patterns as locations, so a cue fires
+  exactly one location per mask (the one its own bits on the mask name: found by indexing, hence
+  "fast") and every cue fires the same number. Its distance is Jaeckel's. Its locations are
+  fixed by the masks, so it takes uniform placement only, with a multiple of 2^k locations.
 
-Both Jaeckel designs are stored as packed uint64 words: a mask of the selected coordinates and
+The Jaeckel and Karlsson designs are stored as packed uint64 words: a mask of the selected coordinates and
 their values (the hyperplane's values are its mask), so the distance of one location is
 ``popcount((cue ^ values) & mask)`` and one scan kernel serves both (``activation_kernels``).
 The designs compare bits, so they need bits or counters storage; docs/memory.md, "The SDM family".
@@ -22,20 +30,23 @@ import math
 
 import numpy as np
 
-DESIGNS = ("hamming", "selected-coordinates", "hyperplane")
-MASKED = ("selected-coordinates", "hyperplane")
+DESIGNS = ("hamming", "selected-coordinates", "hyperplane", "karlsson")
+MASKED = ("selected-coordinates", "hyperplane", "karlsson")
 # Jaeckel's own examples (D = 1000 address bits, about 0.1 % of the locations fire):
-# selected coordinates k = 10 (2^-10), hyperplane k = 3 on addresses with 100 ones (0.1^3).
-DEFAULT_K = {"selected-coordinates": 10, "hyperplane": 3}
+# selected coordinates k = 10 (2^-10), hyperplane k = 3 on addresses with 100 ones (0.1^3);
+# Karlsson's masks as Jaeckel's selected coordinates.
+DEFAULT_K = {"selected-coordinates": 10, "hyperplane": 3, "karlsson": 10}
+KARLSSON_MAX_K = 20  # 2^k locations per mask: a million at most
 
 
-def design_problem(design: str, k: int | None, storage: str, address_width: int) -> str | None:
+def design_problem(design: str, k: int | None, storage: str, address_width: int,
+                   placement: str = "uniform", n_locations: int | None = None) -> str | None:
     """One sentence saying why the design cannot be used so, or None when it can."""
     if design not in DESIGNS:
         return f"memory activation must be one of {DESIGNS}, got {design!r}."
     if design == "hamming":
         if k is not None:
-            return f"memory activation_k applies to {MASKED[0]!r} and {MASKED[1]!r} only, got {k!r} with 'hamming'."
+            return f"memory activation_k applies to {', '.join(map(repr, MASKED))} only, got {k!r} with 'hamming'."
         return None
     if storage == "numbers":
         return (f"memory activation {design!r} matches address bits, but numbers storage "
@@ -43,6 +54,22 @@ def design_problem(design: str, k: int | None, storage: str, address_width: int)
     k = DEFAULT_K[design] if k is None else k
     if not isinstance(k, int | np.integer) or not 1 <= k <= address_width:
         return f"memory activation_k must be an integer in [1, {address_width}] (the address bits), got {k!r}."
+    if design == "karlsson":
+        return karlsson_problem(int(k), placement, n_locations)
+    return None
+
+
+def karlsson_problem(k: int, placement: str, n_locations: int | None) -> str | None:
+    """Why Karlsson's design cannot be laid out so, or None: its masks fix its locations."""
+    if k > KARLSSON_MAX_K:
+        return (f"memory activation 'karlsson' has 2^activation_k locations per mask: expected "
+                f"activation_k <= {KARLSSON_MAX_K}, got {k}.")
+    if placement != "uniform":
+        return ("memory activation 'karlsson' fixes its locations by its random masks (every "
+                f"value of each mask): expected placement 'uniform', got {placement!r}.")
+    if n_locations is not None and (n_locations < 2 ** k or n_locations % 2 ** k):
+        return (f"memory activation 'karlsson' has 2^{k} = {2 ** k} locations per mask: expected "
+                f"n_locations a positive multiple of {2 ** k}, got {n_locations}.")
     return None
 
 
@@ -89,7 +116,10 @@ def uniform_masks(rng: np.random.Generator, design: str, n: int, width: int,
                   k: int) -> tuple[np.ndarray, np.ndarray]:
     """``n`` locations placed at random (Jaeckel's designs' counterpart of Kanerva's uniform
     addresses): (values, masks), each (n, words) uint64. The coordinates are uniform without
-    replacement; selected coordinates get fair random values, the hyperplane's are all 1."""
+    replacement; selected coordinates get fair random values, the hyperplane's are all 1;
+    Karlsson's come in groups of 2^k that share one mask (:func:`mask_groups`)."""
+    if design == "karlsson":
+        return mask_groups(rng, n, width, k)
     words = (width + 63) // 64
     coords = _choose(rng, n, width, k).astype(np.int64)
     rows = np.repeat(np.arange(n), k)
@@ -97,6 +127,21 @@ def uniform_masks(rng: np.random.Generator, design: str, n: int, width: int,
     if design == "hyperplane":
         return masks.copy(), masks
     valued = rng.integers(0, 2, size=(n, k), dtype=np.uint8).ravel() == 1
+    return _set_bits(n, words, rows[valued], coords.ravel()[valued]), masks
+
+
+def mask_groups(rng: np.random.Generator, n: int, width: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Karlsson's layout: n / 2^k random masks of k distinct coordinates, each with all 2^k value
+    patterns. Location ``g * 2^k + v`` has mask g and, at the mask's i-th lowest coordinate, bit i
+    of v: a cue fires, in each group, the location its bits on the mask spell."""
+    per_mask = 2 ** k
+    words = (width + 63) // 64
+    coords = np.sort(_choose(rng, n // per_mask, width, k).astype(np.int64), axis=1)
+    coords = np.repeat(coords, per_mask, axis=0)
+    rows = np.repeat(np.arange(n), k)
+    masks = _set_bits(n, words, rows, coords.ravel())
+    pattern = np.arange(n) % per_mask
+    valued = ((pattern[:, None] >> np.arange(k)) & 1).astype(bool).ravel()
     return _set_bits(n, words, rows[valued], coords.ravel()[valued]), masks
 
 
@@ -160,6 +205,13 @@ def selected_probability(k: int, radius: float) -> float:
     if r < 0:
         return 0.0
     return float(sum(math.comb(k, j) for j in range(r + 1)) / 2.0 ** k)
+
+
+def karlsson_activated(k: int, radius: float, masks: int) -> int:
+    """Karlsson's design: the locations a cue fires, the same for every cue: in each of the
+    ``masks`` groups, the patterns within ``radius`` of the cue's own, sum_(j<=r) C(k, j)."""
+    r = min(math.floor(radius), k)
+    return masks * sum(math.comb(k, j) for j in range(max(r, -1) + 1))
 
 
 def hyperplane_probability(width: int, ones: int, k: int, radius: float) -> float:

@@ -107,10 +107,12 @@ class SDM:
     activation: the design that says which locations a cue fires (``sdmtool.memory.activation``):
         "hamming" (Kanerva: full addresses, Hamming distance), "selected-coordinates" (Jaeckel:
         k selected coordinates with values; distance = mismatched coordinates) or "hyperplane"
-        (Jaeckel: k coordinates that must be 1; distance = those the cue has at 0). Every
-        radius, the learning radius and the spread are then in that design's distance.
-    activation_k: the selected coordinates per location (Jaeckel's designs; default 10 for
-        selected coordinates, 3 for the hyperplane, Jaeckel's examples).
+        (Jaeckel: k coordinates that must be 1; distance = those the cue has at 0) or
+        "karlsson" (random masks of k coordinates, each with all 2^k value patterns as
+        locations; Jaeckel's distance; uniform placement only). Every radius, the learning
+        radius and the spread are then in that design's distance.
+    activation_k: the selected coordinates per location (default 10 for selected coordinates
+        and Karlsson's masks, 3 for the hyperplane, Jaeckel's examples).
     """
 
     def __init__(self, *, storage: str, item_width: int,
@@ -199,7 +201,7 @@ class SDM:
             self.number_dtype_ = None
             self.value_range_ = None
         problem = activation.design_problem(self.activation, self.activation_k, self.storage,
-                                            self.address_width_)
+                                            self.address_width_, self.placement, self.n_locations)
         if problem:
             _fail(problem)
         self.activation_k_ = activation.resolved_k(self.activation, self.activation_k)

@@ -15,8 +15,8 @@ from sdmtool.results import CaseResult, atomic_write_bytes
 
 FAMILY_TABLE = "family"  # the `report.table` that routes a recipe's cases here
 _DOMAINS = {"manipulation": 0, "navigation": 1}
-_DESIGNS = {"hamming": 0, "selected-coordinates": 1, "hyperplane": 2}
-_K = {"selected-coordinates": 10, "hyperplane": 3}
+_DESIGNS = {"hamming": 0, "selected-coordinates": 1, "hyperplane": 2, "karlsson": 3}
+_K = {"selected-coordinates": 10, "hyperplane": 3, "karlsson": 10}
 
 
 def is_family(result: CaseResult) -> bool:
@@ -42,13 +42,16 @@ def _learning(memory: dict) -> str:
 
 def _model(design: str, learning: str) -> str:
     """The headline's name of a design and learning rule."""
+    if design == "karlsson":
+        return "karlsson (masks with every value: uniform locations)"
     if learning == "all within radius":
         return f"{design} (Kanerva's original: uniform locations)"
     return design if learning == "own copies" else f"{design} ({learning})"
 
 
 def _words_per_read(design: str, locations: float, address_bits: int) -> int:
-    # Address words compared per read: Jaeckel's designs read a mask and values per location.
+    # Address words compared per read: Jaeckel's designs and Karlsson's masks (found by the same
+    # masked scan, not by indexing) read a mask and values per location.
     return int(round(locations)) * math.ceil(address_bits / 64) * (1 if design == "hamming" else 2)
 
 
@@ -165,10 +168,11 @@ def write_family_report(results: list[CaseResult], out_dir: Path, formats: list[
         return []
     out_dir.mkdir(parents=True, exist_ok=True)
     intro = ("# The SDM family on the table4 protocols\n\n"
-             "Distances are in each design's own metric (Hamming bits; for Jaeckel's designs the "
-             "selected coordinates a cue mismatches). Learning: all within radius: Kanerva's "
-             "original, fixed uniform locations, a datum written to every one within his radius "
-             "(0.1 % of them); own copies: each datum gets its own `copies` locations (the paper's "
+             "Distances are in each design's own metric (Hamming bits; for Jaeckel's designs and "
+             "Karlsson's masks the selected coordinates a cue mismatches). Learning: all within "
+             "radius: fixed uniform locations, a datum written to every one within the radius "
+             "(Kanerva's original: his radius, 0.1 % of them; Karlsson's masks: radius 0, one "
+             "location per mask); own copies: each datum gets its own `copies` locations (the paper's "
              "Table IV); shared: Ratitch and Precup's rule, an existing location within the reading "
              "radius holds it. Navigation errors are step backs per test "
              "run; manipulation errors are step backs of the closed loop. Time per read is not "
