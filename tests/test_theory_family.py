@@ -212,3 +212,16 @@ def test_family_recipe_gives_kanerva_his_own_radius():
         assert case.memory.radius == rule, (case.name, case.memory.radius, rule)
         assert case.memory.storage == "counters" and case.memory.learn_radius == "read"
         assert case.memory.n_locations == 10_000
+
+
+def test_recall_is_scored_as_kanerva_reads_where_nothing_written_fires():
+    # Radius 0 at 50 uniform locations: a cue fires no written location, so our memory falls back
+    # to the nearest one (the item's own: exact) while Kanerva's sums nothing and gives its tie bits.
+    from sdmtool.experiments.theory import _kanerva_memory, _recall_row
+
+    memory = _kanerva_memory(64, 50, 0, seed=4)
+    item = np.random.default_rng(4).integers(0, 2, (1, 64), dtype=np.uint8)
+    memory.write_many(item)
+    row = _recall_row(memory, item, item, noise=0, n_items=1)
+    assert row["reads_from_nearest"] == 1 and row["measured_with_fallback"] == 0 and row["exact_recall"] == 1
+    assert row["measured_bit_errors"] == np.count_nonzero(memory.tie_bits_ != item[0]) / 64 > 0

@@ -196,16 +196,24 @@ def designs_check(case: Case) -> list[dict]:
 
 
 def _recall_row(memory: SDM, items: np.ndarray, cues: np.ndarray, noise: int, n_items: int) -> dict:
+    """One read per cue, scored as Kanerva's memory reads (his estimate's read-out) and as ours.
+
+    Where no written location fires, his memory sums nothing: its counters' zero sums give the
+    tie bits, half of them wrong on average, which his estimate counts. Ours falls back to the
+    nearest written location (`measured_with_fallback`). The tolerance is judged on his."""
     t_width, n = items.shape[1], memory.n_locations_
     recalls = memory.read_many(cues)
-    wrong = np.array([np.count_nonzero(r.data != x) for r, x in zip(recalls, items, strict=True)]) / t_width
+    ours = np.array([np.count_nonzero(r.data != x) for r, x in zip(recalls, items, strict=True)]) / t_width
+    his = np.array([np.count_nonzero((memory.tie_bits_ if r.fallback else r.data) != x)
+                    for r, x in zip(recalls, items, strict=True)]) / t_width
     predicted = predicted_bit_errors(t_width, n, int(memory.radius), n_items, noise)
-    stderr = float(wrong.std(ddof=1) / math.sqrt(wrong.size)) if wrong.size > 1 else 0.0
+    stderr = float(his.std(ddof=1) / math.sqrt(his.size)) if his.size > 1 else 0.0
     return {"noise_bits": noise, "stored_items": n_items, "predicted_bit_errors": predicted,
-            "measured_bit_errors": float(wrong.mean()), "standard_error": stderr,
-            "exact_recall": float(np.mean(wrong == 0)),
+            "measured_bit_errors": float(his.mean()), "standard_error": stderr,
+            "measured_with_fallback": float(ours.mean()),
+            "exact_recall": float(np.mean(ours == 0)),
             "reads_from_nearest": int(sum(r.fallback for r in recalls)),
-            "within_tolerance": abs(float(wrong.mean()) - predicted) <= RECALL_TOLERANCE + 3 * stderr}
+            "within_tolerance": abs(float(his.mean()) - predicted) <= RECALL_TOLERANCE + 3 * stderr}
 
 
 def recall_noise_check(case: Case) -> list[dict]:

@@ -186,9 +186,11 @@ _THEORY = {
     "designs": ("theory_designs", "Activation of each design at N uniform locations against its formula "
                 "(tolerance: 3 standard errors)"),
     "recall_noise": ("theory_recall_noise", "Kanerva's counters memory: bit errors of one read against cue noise, "
-                     "beside Kanerva's signal-to-noise estimate (tolerance: 0.01 + 3 standard errors)"),
+                     "beside Kanerva's signal-to-noise estimate (measured as his memory reads: a read that fires "
+                     "no written location gives the tie bits; ours falls back to the nearest written location: "
+                     "measured_with_fallback, exact_recall; tolerance: 0.01 + 3 standard errors)"),
     "capacity": ("theory_capacity", "Kanerva's counters memory: bit errors of one read against items stored "
-                 "(tolerance: 0.01 + 3 standard errors)"),
+                 "(measured as his memory reads, as in theory_recall_noise; tolerance: 0.01 + 3 standard errors)"),
     "partial_cue": ("theory_partial_cue", "The paper's claim: 20 % of the bits known, 80 % at random, retrieves "
                     "the datum with probability 0.6 (holds: measured share >= 0.6; 95 % Wilson interval)"),
 }
@@ -200,7 +202,7 @@ _COLUMNS = {
                 "measured_fraction", "expected_activated", "measured_activated", "standard_errors_apart",
                 "within_tolerance"],
     "recall_noise": ["stored_items", "noise_bits", "predicted_bit_errors", "measured_bit_errors", "standard_error",
-                     "within_tolerance", "exact_recall", "reads_from_nearest"],
+                     "within_tolerance", "measured_with_fallback", "exact_recall", "reads_from_nearest"],
     "partial_cue": ["locations", "radius", "activation_probability", "stored_items", "known_share",
                     "mean_cue_distance", "trials", "retrieved", "retrieved_low", "retrieved_high", "holds",
                     "mean_final_distance", "reads_from_nearest"],
