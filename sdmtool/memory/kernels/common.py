@@ -1,4 +1,6 @@
-"""Kernels every path shares: the float64 L1 scan, thresholds, activation, bit unpacking.
+"""Kernels every path shares: the float64 L1 scan, thresholds, activation, bit unpacking, the
+int8 counter sums; and the loops made per distance or vector width (``make_sums4``: the 4-query
+word sums of Hamming's and Jaeckel's distances; ``make_saturating_step``: the counter write).
 
 The float64 L1 scan has one path: summed in order, so every machine gives the same rounding (a
 vectorised sum would reorder the additions and change the last bits). Activation works on
