@@ -33,6 +33,7 @@ import pydantic
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from sdmtool.errors import DatasetError, RecipeError, UsageError
+from sdmtool.memory.activation import DEFAULT_K, KARLSSON_MAX_K
 from sdmtool.recipe_check import (
     Outlines,
     check_layout_for_protocol,
@@ -126,13 +127,12 @@ class MemorySpec(_Strict):
             raise ValueError("learn_radius must be a finite number >= 0 or \"read\"")
         if self.activation == "hamming" and self.activation_k is not None:
             raise ValueError("activation_k applies to activation \"selected-coordinates\", \"hyperplane\" or \"karlsson\" only, got activation \"hamming\"")
-        # The designs' default k (sdmtool.memory.activation.DEFAULT_K, not imported: it loads numba).
-        k = self.activation_k or {"selected-coordinates": 10, "hyperplane": 3, "karlsson": 10}.get(self.activation)
+        k = self.activation_k or DEFAULT_K.get(self.activation)
         if self.activation == "karlsson":  # the layout its masks fix (activation.karlsson_problem)
             if self.placement != "uniform":
                 raise ValueError(f"activation \"karlsson\" fixes its locations by its random masks (every value of each mask): expected placement \"uniform\", got {self.placement!r}")
-            if k > 20 or self.n_locations % 2 ** k:
-                raise ValueError(f"activation \"karlsson\" has 2^{k} locations per mask: expected activation_k <= 20 and n_locations a multiple of {2 ** k}, got {self.n_locations}")
+            if k > KARLSSON_MAX_K or self.n_locations % 2 ** k:
+                raise ValueError(f"activation \"karlsson\" has 2^{k} locations per mask: expected activation_k <= {KARLSSON_MAX_K} and n_locations a multiple of {2 ** k}, got {self.n_locations}")
         if k is not None and self.spread is not None and self.spread > k:
             raise ValueError(f"spread counts mismatched selected coordinates with activation {self.activation!r}: expected at most activation_k = {k}, got {self.spread!r}")
         if self.shards > 1 and self.activation != "hamming":

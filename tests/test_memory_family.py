@@ -331,7 +331,7 @@ def test_recipe_refuses_activation_k_with_hamming(tmp_path):
 
 def test_recipe_refuses_a_spread_beyond_the_selected_coordinates(tmp_path):
     assert "expected at most activation_k = 3, got 4" in str(refused(tmp_path, "nbc", "hyperplane", "spread = 4"))
-    assert DEFAULT_K == {"selected-coordinates": 10, "hyperplane": 3, "karlsson": 10}  # the recipe's copy of them
+    assert DEFAULT_K == {"selected-coordinates": 10, "hyperplane": 3, "karlsson": 10}  # Jaeckel's examples
 
 
 def test_recipe_refuses_karlsson_without_whole_masks(tmp_path):

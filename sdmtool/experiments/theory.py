@@ -182,9 +182,10 @@ def designs_check(case: Case) -> list[dict]:
         trials = t.queries * n
         measured = float(activated.sum() / trials)
         stderr = math.sqrt(max(expected * (1 - expected), 1e-12) / trials)
-        within = abs(measured - expected) <= SE_TOLERANCE * stderr
-        if design == "karlsson":
+        if design == "karlsson":  # every cue exactly
             within = bool((activated == round(expected * n)).all())
+        else:
+            within = abs(measured - expected) <= SE_TOLERANCE * stderr
         rows.append({"design": design, "k": k, "radius": radius, "cue_ones": ones, "formula": formula,
                      "expected_fraction": expected, "measured_fraction": measured,
                      "expected_activated": expected * n,
@@ -204,15 +205,15 @@ def _recall_row(memory: SDM, items: np.ndarray, cues: np.ndarray, noise: int, n_
     t_width, n = items.shape[1], memory.n_locations_
     recalls = memory.read_many(cues)
     ours = np.array([np.count_nonzero(r.data != x) for r, x in zip(recalls, items, strict=True)]) / t_width
-    his = np.array([np.count_nonzero((memory.tie_bits_ if r.fallback else r.data) != x)
-                    for r, x in zip(recalls, items, strict=True)]) / t_width
+    fallback = np.array([r.fallback for r in recalls], dtype=bool)
+    his = np.where(fallback, np.count_nonzero(memory.tie_bits_ != items, axis=1) / t_width, ours)
     predicted = predicted_bit_errors(t_width, n, int(memory.radius), n_items, noise)
     stderr = float(his.std(ddof=1) / math.sqrt(his.size)) if his.size > 1 else 0.0
     return {"noise_bits": noise, "stored_items": n_items, "predicted_bit_errors": predicted,
             "measured_bit_errors": float(his.mean()), "standard_error": stderr,
             "measured_with_fallback": float(ours.mean()),
             "exact_recall": float(np.mean(ours == 0)),
-            "reads_from_nearest": int(sum(r.fallback for r in recalls)),
+            "reads_from_nearest": int(fallback.sum()),
             "within_tolerance": abs(float(his.mean()) - predicted) <= RECALL_TOLERANCE + 3 * stderr}
 
 

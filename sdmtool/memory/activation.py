@@ -198,20 +198,22 @@ def hamming_probability(width: int, radius: float) -> float:
     return float(min(1.0, math.exp(top) * np.exp(logs - top).sum()))
 
 
+def _patterns_within(k: int, radius: float) -> int:
+    """How many of the 2^k patterns of k bits lie within ``radius`` of a given one: sum_(j<=r) C(k, j)."""
+    r = min(math.floor(radius), k)
+    return sum(math.comb(k, j) for j in range(max(r, -1) + 1))
+
+
 def selected_probability(k: int, radius: float) -> float:
     """Jaeckel's selected coordinates: a location with k random coordinates and fair random
     values mismatches a cue at Binomial(k, 1/2) of them: P(<= radius); 2^-k at radius 0."""
-    r = min(math.floor(radius), k)
-    if r < 0:
-        return 0.0
-    return float(sum(math.comb(k, j) for j in range(r + 1)) / 2.0 ** k)
+    return float(_patterns_within(k, radius) / 2.0 ** k)
 
 
 def karlsson_activated(k: int, radius: float, masks: int) -> int:
     """Karlsson's design: the locations a cue fires, the same for every cue: in each of the
     ``masks`` groups, the patterns within ``radius`` of the cue's own, sum_(j<=r) C(k, j)."""
-    r = min(math.floor(radius), k)
-    return masks * sum(math.comb(k, j) for j in range(max(r, -1) + 1))
+    return masks * _patterns_within(k, radius)
 
 
 def hyperplane_probability(width: int, ones: int, k: int, radius: float) -> float:

@@ -10,13 +10,13 @@ from pathlib import Path
 
 import pandas as pd
 
+from sdmtool.memory.activation import DEFAULT_K
 from sdmtool.recipe import PAPER_MODE
 from sdmtool.results import CaseResult, atomic_write_bytes
 
 FAMILY_TABLE = "family"  # the `report.table` that routes a recipe's cases here
 _DOMAINS = {"manipulation": 0, "navigation": 1}
 _DESIGNS = {"hamming": 0, "selected-coordinates": 1, "hyperplane": 2, "karlsson": 3}
-_K = {"selected-coordinates": 10, "hyperplane": 3, "karlsson": 10}
 
 
 def is_family(result: CaseResult) -> bool:
@@ -66,7 +66,7 @@ def family_table(results: list[CaseResult]) -> pd.DataFrame:
         case = r.record["case"]
         memory = case["memory"]
         design = memory.get("activation", "hamming")
-        k = memory.get("activation_k") or _K.get(design)
+        k = memory.get("activation_k") or DEFAULT_K.get(design)
         encoding = case["encoding"]["name"]
         runs = m.get("runs", [])
         steps = trajectory = None
