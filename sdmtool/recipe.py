@@ -214,6 +214,7 @@ class ProtocolSpec(_Strict):
 class ReportSpec(_Strict):
     table: str = Field("table4", pattern=r"^[A-Za-z0-9_-]+$", description="file stem of the recipe's main table in the report (e.g. robustness)")
     plots: bool = Field(True, description="draw the figures (a report draws them when any of its recipes asks)")
+    group_by: str | None = Field(None, description="a study: report the recipe's cases in groups by this case key (e.g. memory.spread), each with its own rows, findings and agreement, labelled '<recipe>, <key> <value>'")
 
 
 class Case(_Strict):
@@ -243,6 +244,8 @@ class Case(_Strict):
         stray = [f"protocol.{k}" for k in DRIVE_KEYS if getattr(self.protocol, k) != defaults[k]]
         if stray and self.protocol.name not in DRIVE_PROTOCOLS:
             raise ValueError(f"{', '.join(stray)}: only protocols \"navigation-closed-loop\" and \"navigation-autonomous\" read {'these keys' if len(stray) > 1 else 'this key'}, got protocol {self.protocol.name!r}")
+        if self.report.group_by is not None and not isinstance(case_value(self, self.report.group_by), str | int | float | bool):
+            raise ValueError(f"report.group_by: {self.report.group_by!r} names no single value of the case: expected a key such as \"memory.spread\" or \"encoding.name\"")
         if self.protocol.name == "theory-activation" and self.memory.shards > 1:
             # The theory checks build their own small random memories, never the case's.
             raise ValueError(f"memory.shards: protocol \"theory-activation\" builds its own memories and does not shard them, got shards = {self.memory.shards}: expected 1")
@@ -267,8 +270,19 @@ class Case(_Strict):
     def digest(self) -> str:
         canonical = self.canonical()
         canonical["memory"].pop("shards")  # sharding never changes a result: same case, same hash
+        canonical["report"].pop("group_by")  # nor does how a report groups the cases
         text = json.dumps(canonical, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def case_value(case: Case, dotted: str) -> Any:
+    """The value at a dotted key of a case (`memory.spread`), None where the key leads nowhere."""
+    value: Any = case.model_dump(mode="json")
+    for part in dotted.split("."):
+        if not isinstance(value, dict) or part not in value:
+            return None
+        value = value[part]
+    return value
 
 
 @dataclass

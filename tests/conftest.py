@@ -63,6 +63,18 @@ def data_dir(tmp_path_factory) -> Path:
     return root
 
 
+@pytest.fixture(scope="module")
+def pa10(tmp_path_factory) -> Path:
+    """The shipped PA10 recordings ingested as `make reproduce` ingests them (datasets/pa10)."""
+    from sdmtool.dataset import ingest
+
+    recordings = Path(__file__).resolve().parents[1] / "datasets" / "recordings" / "manipulation"
+    out = tmp_path_factory.mktemp("pa10") / "pa10"
+    ingest([recordings / n for n in ("pa10_learn", "pa10_noisy.bag", "pa10_starts_near.mcap", "pa10_starts_far.bag")],
+           kind="manipulation", out=out)
+    return out
+
+
 @pytest.fixture
 def joint_legends(monkeypatch) -> list[list[str]]:
     """The legend labels of every Fig. 4 joint plot the report draws while the test runs."""

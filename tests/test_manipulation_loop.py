@@ -15,7 +15,7 @@ from fixtures_datasets import _times, saved, write_recipe_file
 from recipe_texts import ARM_LAYOUT, CLOSED_LOOP, dataset_table, recipe_text
 
 from sdmtool.cli import main
-from sdmtool.dataset import Dataset, Sequence, ingest, load_dataset
+from sdmtool.dataset import Dataset, Sequence, load_dataset
 from sdmtool.encoding.case_layout import build_codec
 from sdmtool.encoding.unit_fit import learnt_records, sum_code_width
 from sdmtool.encoding.units import (
@@ -32,7 +32,6 @@ from sdmtool.experiments.setup import CaseMemory, run_records
 from sdmtool.recipe import recipe_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
-PA10 = ROOT / "datasets" / "recordings" / "manipulation"
 JOINTS = [f"j{k}" for k in range(1, 7)]
 
 
@@ -131,14 +130,6 @@ def test_the_unit_is_found_where_the_width_is_the_target():
     assert low == pytest.approx(0.5, abs=1e-9) and high == pytest.approx(10 / 19, abs=1e-9) and unit == 0.5
     with pytest.raises(ValueError, match="not between"):
         fit_unit(width, target=10**6)
-
-
-@pytest.fixture(scope="module")
-def pa10(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("pa10") / "pa10"
-    ingest([PA10 / "pa10_learn", PA10 / "pa10_noisy.bag", PA10 / "pa10_starts_near.mcap", PA10 / "pa10_starts_far.bag"],
-           kind="manipulation", out=out)
-    return out
 
 
 def test_the_unit_is_recomputed_from_the_papers_bit_count(pa10):

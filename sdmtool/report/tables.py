@@ -16,6 +16,7 @@ from sdmtool.memory_warnings import case_notes
 from sdmtool.recipe import PAPER_MODE
 from sdmtool.report.agreement import agreement_cells, agreement_summary
 from sdmtool.report.findings import NO_WINNER, count_holding, findings, within_noise
+from sdmtool.report.labels import in_natural_order, natural_key, report_label
 from sdmtool.report.reference import KEY, METRICS, paper_table4
 from sdmtool.results import CaseResult
 
@@ -39,7 +40,7 @@ def results_table(results: list[CaseResult]) -> pd.DataFrame:
         rows.append(
             {
                 "table": main_table(r),
-                "recipe": case["recipe"],
+                "recipe": report_label(case),
                 "domain": m["domain"],
                 "mode": PAPER_MODE.get(encoding, encoding),
                 "copies": int(case["memory"]["copies"]),
@@ -89,6 +90,8 @@ def _arm_note(case: dict, metrics: dict) -> list[str]:
 def _sort_key(column: pd.Series) -> pd.Series:
     if column.name == "domain":
         return column.map(_ORDER)
+    if column.name == "recipe":
+        return column.map(natural_key)
     return column
 
 
@@ -152,10 +155,10 @@ def noisy_readings_table(results: list[CaseResult]) -> pd.DataFrame:
         if r.metrics.get("domain") != "manipulation" or not readings:
             continue
         case = r.record["case"]
-        rows.append({"recipe": case["recipe"], "mode": PAPER_MODE.get(case["encoding"]["name"], case["encoding"]["name"]),
+        rows.append({"recipe": report_label(case), "mode": PAPER_MODE.get(case["encoding"]["name"], case["encoding"]["name"]),
                      "copies": case["memory"]["copies"], **{k: round(readings[k], 2) for k in METRICS if k in readings},
                      "queries": readings["queries"]})
-    return pd.DataFrame(rows).sort_values(["recipe", "copies", "mode"]).reset_index(drop=True) if rows else pd.DataFrame()
+    return pd.DataFrame(rows).sort_values(["recipe", "copies", "mode"], key=_sort_key).reset_index(drop=True) if rows else pd.DataFrame()
 
 
 def transitions_table() -> pd.DataFrame:
@@ -230,7 +233,8 @@ def _render_findings(parts: tuple[pd.DataFrame, pd.DataFrame], fmt: str) -> str:
              "Margins in percent: the paper's between its first and its second; ours between the paper's first and "
              "the best of our others (negative where ours puts another first), with a seeded bootstrap 95 % interval "
              "over the test reads (distance queries; the runs for the errors). The verdict is the strict count.", ""]
-    for recipe, group in found.groupby("recipe", sort=True):
+    for recipe in in_natural_order(found["recipe"]):
+        group = found[found["recipe"] == recipe]
         lines += [f"## {recipe}: {findings_headline(group)}", "", _markdown(COLUMNS_SHOWN, group[COLUMNS_SHOWN].astype(str).values.tolist())]
         lines += [f"- not held, within the noise: {r.finding}, {r.domain}, copies {r.copies}: the paper's {r.paper} leads by "
                   f"{r.paper_margin_pct} %, ours {r.our_margin_pct} % with 95 % interval {r.our_margin_ci95}, which spans 0"
@@ -242,7 +246,8 @@ def _render_findings(parts: tuple[pd.DataFrame, pd.DataFrame], fmt: str) -> str:
                   "infinity. Median per domain and overall, and the cells within 2x, over the predicted cells; the cells "
                   "a calibration fitted (`make calibrate`, docs/simulation.md) are counted apart.", ""]
         summary = agreement_summary(cells)
-        for recipe, group in summary.groupby("recipe", sort=True):
+        for recipe in in_natural_order(summary["recipe"]):
+            group = summary[summary["recipe"] == recipe]
             lines += [f"## {recipe}", "", _markdown(
                 ["domain", "predicted cells", "median factor", "within 2x", "fitted cells"],
                 [[r.domain, str(r.cells), f"{r.median_factor:.2f}", f"{r.within_2x} of {r.cells}", str(r.fitted)] for r in group.itertuples()]), ""]

@@ -1,0 +1,31 @@
+"""How a report names and orders its row groups: one per recipe, or, for a study recipe whose
+`report.group_by` names a case key, one per value of that key ("manipulation_spread, spread 5")."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable
+from typing import Any
+
+
+def report_label(case: dict[str, Any]) -> str:
+    """The group a result's rows belong to: its recipe's name, plus the `report.group_by` value."""
+    key = (case.get("report") or {}).get("group_by")
+    if not key:
+        return case["recipe"]
+    value: Any = case
+    for part in key.split("."):
+        value = value.get(part) if isinstance(value, dict) else None
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    return f"{case['recipe']}, {key.rsplit('.', 1)[-1]} {value}"
+
+
+def natural_key(label: str) -> tuple:
+    """Sort key that orders the numbers in a label by value: spread 5 before spread 10."""
+    return tuple((0, float(part), "") if re.fullmatch(r"\d+(\.\d+)?", part) else (1, 0.0, part)
+                 for part in re.split(r"(\d+(?:\.\d+)?)", label))
+
+
+def in_natural_order(labels: Iterable[str]) -> list[str]:
+    return sorted(set(labels), key=natural_key)
