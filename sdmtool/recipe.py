@@ -244,7 +244,7 @@ class Case(_Strict):
         stray = [f"protocol.{k}" for k in DRIVE_KEYS if getattr(self.protocol, k) != defaults[k]]
         if stray and self.protocol.name not in DRIVE_PROTOCOLS:
             raise ValueError(f"{', '.join(stray)}: only protocols \"navigation-closed-loop\" and \"navigation-autonomous\" read {'these keys' if len(stray) > 1 else 'this key'}, got protocol {self.protocol.name!r}")
-        if self.report.group_by is not None and not isinstance(case_value(self, self.report.group_by), str | int | float | bool):
+        if self.report.group_by is not None and not isinstance(dotted_value(self.model_dump(mode="json"), self.report.group_by), str | int | float | bool):
             raise ValueError(f"report.group_by: {self.report.group_by!r} names no single value of the case: expected a key such as \"memory.spread\" or \"encoding.name\"")
         if self.protocol.name == "theory-activation" and self.memory.shards > 1:
             # The theory checks build their own small random memories, never the case's.
@@ -275,9 +275,10 @@ class Case(_Strict):
         return hashlib.sha256(text.encode()).hexdigest()
 
 
-def case_value(case: Case, dotted: str) -> Any:
-    """The value at a dotted key of a case (`memory.spread`), None where the key leads nowhere."""
-    value: Any = case.model_dump(mode="json")
+def dotted_value(doc: dict[str, Any], dotted: str) -> Any:
+    """The value at a dotted key (`memory.spread`) of a case's tables (a dumped Case or a result
+    record's "case"), None where the key leads nowhere."""
+    value: Any = doc
     for part in dotted.split("."):
         if not isinstance(value, dict) or part not in value:
             return None

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from sdmtool.report.labels import in_natural_order
+from sdmtool.report.labels import by_label
 from sdmtool.report.reference import METRICS
 
 WITHIN = 2.0  # "within 2x"
@@ -61,8 +61,7 @@ def agreement_summary(cells: pd.DataFrame) -> pd.DataFrame:
     factor, cells within 2x; and the fitted cells left out of them (`fitted`)."""
     rows = []
     fitted = cells["fitted"] if "fitted" in cells else pd.Series(False, index=cells.index)
-    for recipe in in_natural_order(cells["recipe"]):
-        group = cells[cells["recipe"] == recipe]
+    for recipe, group in by_label(cells):
         parts = [(domain, g) for domain, g in group.groupby("domain", sort=True)] + [("all", group)]
         for domain, g in parts:
             predicted = g[~fitted.loc[g.index].astype(bool)]

@@ -4,8 +4,12 @@
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from typing import Any
+
+import pandas as pd
+
+from sdmtool.recipe import dotted_value
 
 
 def report_label(case: dict[str, Any]) -> str:
@@ -13,9 +17,7 @@ def report_label(case: dict[str, Any]) -> str:
     key = (case.get("report") or {}).get("group_by")
     if not key:
         return case["recipe"]
-    value: Any = case
-    for part in key.split("."):
-        value = value.get(part) if isinstance(value, dict) else None
+    value = dotted_value(case, key)
     if isinstance(value, float) and value.is_integer():
         value = int(value)
     return f"{case['recipe']}, {key.rsplit('.', 1)[-1]} {value}"
@@ -29,3 +31,9 @@ def natural_key(label: str) -> tuple:
 
 def in_natural_order(labels: Iterable[str]) -> list[str]:
     return sorted(set(labels), key=natural_key)
+
+
+def by_label(frame: pd.DataFrame) -> Iterator[tuple[str, pd.DataFrame]]:
+    """(label, rows) per value of the frame's "recipe" column (the report label), in natural order."""
+    for label in in_natural_order(frame["recipe"]):
+        yield label, frame[frame["recipe"] == label]

@@ -16,7 +16,7 @@ from sdmtool.memory_warnings import case_notes
 from sdmtool.recipe import PAPER_MODE
 from sdmtool.report.agreement import agreement_cells, agreement_summary
 from sdmtool.report.findings import NO_WINNER, count_holding, findings, within_noise
-from sdmtool.report.labels import in_natural_order, natural_key, report_label
+from sdmtool.report.labels import by_label, natural_key, report_label
 from sdmtool.report.reference import KEY, METRICS, paper_table4
 from sdmtool.results import CaseResult
 
@@ -233,8 +233,7 @@ def _render_findings(parts: tuple[pd.DataFrame, pd.DataFrame], fmt: str) -> str:
              "Margins in percent: the paper's between its first and its second; ours between the paper's first and "
              "the best of our others (negative where ours puts another first), with a seeded bootstrap 95 % interval "
              "over the test reads (distance queries; the runs for the errors). The verdict is the strict count.", ""]
-    for recipe in in_natural_order(found["recipe"]):
-        group = found[found["recipe"] == recipe]
+    for recipe, group in by_label(found):
         lines += [f"## {recipe}: {findings_headline(group)}", "", _markdown(COLUMNS_SHOWN, group[COLUMNS_SHOWN].astype(str).values.tolist())]
         lines += [f"- not held, within the noise: {r.finding}, {r.domain}, copies {r.copies}: the paper's {r.paper} leads by "
                   f"{r.paper_margin_pct} %, ours {r.our_margin_pct} % with 95 % interval {r.our_margin_ci95}, which spans 0"
@@ -246,8 +245,7 @@ def _render_findings(parts: tuple[pd.DataFrame, pd.DataFrame], fmt: str) -> str:
                   "infinity. Median per domain and overall, and the cells within 2x, over the predicted cells; the cells "
                   "a calibration fitted (`make calibrate`, docs/simulation.md) are counted apart.", ""]
         summary = agreement_summary(cells)
-        for recipe in in_natural_order(summary["recipe"]):
-            group = summary[summary["recipe"] == recipe]
+        for recipe, group in by_label(summary):
             lines += [f"## {recipe}", "", _markdown(
                 ["domain", "predicted cells", "median factor", "within 2x", "fitted cells"],
                 [[r.domain, str(r.cells), f"{r.median_factor:.2f}", f"{r.within_2x} of {r.cells}", str(r.fitted)] for r in group.itertuples()]), ""]
