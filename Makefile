@@ -35,8 +35,10 @@ FUZZ_SEED ?= 0
 fuzz: venv
 	SDMTOOL_FUZZ_SCALE=$(FUZZ_SCALE) $(PY) -m pytest tests/fuzz -p no:cacheprovider --hypothesis-seed=$(FUZZ_SEED)
 
+# ruff, then the layers (import-linter's contracts in pyproject.toml: no upward import, no cycle).
 lint: venv
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/lint-imports
 
 bench: venv
 	$(PY) -m benchmarks
@@ -120,18 +122,18 @@ lock:
 # closest location (recipes/replay.toml); the paper testbed's camera range, on the closest-to-mean
 # increase of its autonomous runs (recipes/table4.toml).
 calibrate: venv
-	$(PY) -m sdmtool.sim.calibrate --testbed arena
-	$(PY) -m sdmtool.sim.calibrate --testbed paper
+	$(PY) -m sdmtool.calibration.simulator --testbed arena
+	$(PY) -m sdmtool.calibration.simulator --testbed paper
 # The one calibrated figure of the manipulation domain (sdmtool/encoding/units.py): the unit at which
 # the learnt PA10 trajectory's sum-code has the paper's 22,384 bits.
 	$(SDM) ingest $(ARM)/pa10_learn $(ARM)/pa10_noisy.bag $(ARM)/pa10_starts_near.mcap $(ARM)/pa10_starts_far.bag \
 	  --kind manipulation --out datasets/pa10 --force >/dev/null
-	$(PY) -m sdmtool.encoding.unit_fit
+	$(PY) -m sdmtool.calibration.unit
 
 # The shipped values' figures only (about 10 s of CPU each): each within 2 % of its target.
 calibrate-check: venv
-	$(PY) -m sdmtool.sim.calibrate --testbed arena --check
-	$(PY) -m sdmtool.sim.calibrate --testbed paper --check
+	$(PY) -m sdmtool.calibration.simulator --testbed arena --check
+	$(PY) -m sdmtool.calibration.simulator --testbed paper --check
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .hypothesis results datasets/lizard datasets/lizard_paper datasets/pa10 datasets/panda

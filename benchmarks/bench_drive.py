@@ -19,7 +19,6 @@ import numpy as np
 
 from sdmtool.dataset import ingest
 from sdmtool.dataset.preprocess import Preprocessing
-from sdmtool.encoding.case_layout import build_codec
 from sdmtool.experiments.drive import (
     MemoryReader,
     RobotCamera,
@@ -28,7 +27,8 @@ from sdmtool.experiments.drive import (
     route_from_sequence,
 )
 from sdmtool.experiments.setup import CaseMemory, run_records
-from sdmtool.recipe import Case
+from sdmtool.recipe.case_layout import build_codec
+from sdmtool.recipe.model import Case
 from sdmtool.sim import navigation as nav
 from sdmtool.sim.camera import Camera, render
 

@@ -15,10 +15,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from sdmtool import runner
 from sdmtool.export import export_results
-from sdmtool.recipe import load_recipe
-from sdmtool.results import load_results
+from sdmtool.recipe.load import load_recipe
+from sdmtool.results.files import load_results
+from sdmtool.runs import runner
 
 ROOT = Path(__file__).resolve().parent.parent
 REPEATS = 3

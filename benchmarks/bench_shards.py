@@ -41,10 +41,10 @@ from collections.abc import Iterator
 import numpy as np
 
 from benchmarks.bench_memory import cpu_description
-from sdmtool import footprint
 from sdmtool.memory import SDM
 from sdmtool.memory.sdm import SCAN_BATCH
 from sdmtool.memory.sharded import ShardedSDM
+from sdmtool.runs import footprint
 
 WIDTH = 41_064
 FULL = (1_000_000, 7 * 2**30)  # locations, per-worker memory limit
@@ -180,7 +180,7 @@ def _same(a: list, b: list) -> bool:
 def _cluster(limit: int) -> Iterator:
     from distributed import Client
 
-    from sdmtool import cluster
+    from sdmtool.cluster import scheduler as cluster
 
     # Set in each worker process as it starts (before numba is imported there). Not pre-spawn:
     # the nanny would write that into this process's own environment for good, and numba here
@@ -205,7 +205,7 @@ def _keep(figures: dict, path) -> None:
 def measure(n: int, limit: int, single_n: int | None = None, partial=None) -> dict:
     """The three memories (see the module docstring); `single_n`: the single process's N
     (default: the largest that fits a worker); `partial`: a file for the figures so far."""
-    from sdmtool.cluster import worker_memory
+    from sdmtool.cluster.scheduler import worker_memory
 
     single_n = single_size(limit, n) if single_n is None else single_n
     cues = read_cues(n)

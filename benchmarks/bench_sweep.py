@@ -26,9 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sdmtool import cluster, runner
+from sdmtool.cluster import scheduler as cluster
 from sdmtool.dataset import Dataset, Sequence, save_dataset
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.load import load_recipe
+from sdmtool.runs import runner
 
 FRAMES = 100
 IMAGE_HW = (64, 80)

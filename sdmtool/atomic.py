@@ -19,6 +19,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import BinaryIO
 
+from sdmtool.errors import ResultsError
+
 _HELD = (signal.SIGINT, signal.SIGTERM)
 
 
@@ -149,3 +151,16 @@ def clear_stale(path: Path) -> None:
                 else:
                     stale.unlink(missing_ok=True)
 
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write `data` to `path` atomically; a failed write (a full disk, a read-only folder) is a
+    ResultsError naming the file, and the previous file at `path` stays as it was."""
+    try:
+        with atomic_open(path) as f:
+            f.write(data)
+    except OSError as exc:
+        raise ResultsError(cannot_write(path, exc)) from None
+
+
+def cannot_write(path: Path, exc: OSError) -> str:
+    return f"{path}: cannot write there ({exc.strerror or exc}); the previous file, if any, is unchanged"

@@ -84,13 +84,13 @@ def run(recipe: str, dry_run: bool, patterns: tuple[str, ...], list_cases: bool,
     """
     from pathlib import Path
 
-    from sdmtool import runner
     from sdmtool.errors import UsageError
-    from sdmtool.recipe import load_recipe
-    from sdmtool.summary import format_rows, summary_rows
+    from sdmtool.recipe.load import load_recipe
+    from sdmtool.runs import runner
+    from sdmtool.runs.summary import format_rows, summary_rows
 
     if scheduler is not None:
-        from sdmtool import cluster
+        from sdmtool.cluster import scheduler as cluster
 
         where = cluster.parse_scheduler(scheduler)  # a bad address fails before any planning
         if jobs is not None:
@@ -102,7 +102,7 @@ def run(recipe: str, dry_run: bool, patterns: tuple[str, ...], list_cases: bool,
         return
     planned = runner.plan(loaded, Path(out_dir))
     if dry_run:
-        from sdmtool.recipe_check import describe_layouts
+        from sdmtool.recipe.check import describe_layouts
 
         rows = runner.describe(planned)
         click.echo(f"{loaded.name}: {len(rows)} case(s)")
@@ -175,7 +175,7 @@ def recipe() -> None:
 def recipe_new(dataset_dir: str, out: str, force: bool) -> None:
     """Write a commented recipe that fits a dataset: protocol from its kind, layout from its fields,
     the three modes with 1 and 5 copies, runs named from the dataset."""
-    from sdmtool.recipe_new import write_recipe
+    from sdmtool.recipe.new import write_recipe
 
     click.echo(str(write_recipe(dataset_dir, out, force=force)))
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sdmtool.recipe import Case
+from sdmtool.recipe.model import Case
 
 REPLAY = 'name = "navigation-replay"'
 CLOSED_LOOP = 'name = "manipulation-closed-loop"'

@@ -13,10 +13,10 @@ from recipe_texts import arm_text
 from sdmtool.cli import main
 from sdmtool.dataset import Dataset, Sequence, ingest, load_dataset
 from sdmtool.encoding import Field, Layout, make_codec
-from sdmtool.encoding.case_layout import build_codec
 from sdmtool.errors import RecipeError
 from sdmtool.experiments.setup import run_records
-from sdmtool.recipe import recipe_from_dict
+from sdmtool.recipe.case_layout import build_codec
+from sdmtool.recipe.load import recipe_from_dict
 
 ROOT = Path(__file__).parent.parent
 PA10 = ROOT / "datasets" / "recordings" / "manipulation"
@@ -118,7 +118,7 @@ def test_joints_only_run_report_and_joint_names_in_the_figure(tmp_path, arm7, jo
     runner = CliRunner()
     result = runner.invoke(main, ["run", str(recipe), "--out", str(tmp_path / "results"), "-q", "-j", "1"])
     assert result.exit_code == 0, result.output
-    from sdmtool.results import load_results
+    from sdmtool.results.files import load_results
 
     (r,) = load_results([tmp_path / "results" / "arm7"])
     # sum-code over the learnt run's ranges at 0.18 deg a bit, i over its 40 items, seq_id one bit

@@ -1,6 +1,6 @@
 """Table IV's navigation rows from autonomous runs (protocol `navigation-autonomous`), the paper
 testbed, and the calibration that fits the simulation (sdmtool/experiments/drive.py,
-sdmtool/sim/navigation.py, sdmtool/sim/calibrate.py).
+sdmtool/sim/navigation.py, sdmtool/calibration/simulator.py).
 
 A short straight corridor where one corrupted view makes exactly one step back and the run counts
 it; Table IV's aggregation over runs; the paper testbed's views more alike than the arena's; the
@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sdmtool.calibration import simulator as calibrate
 from sdmtool.dataset import Sequence
 from sdmtool.dataset.preprocess import Preprocessing
-from sdmtool.encoding.case_layout import build_codec
 from sdmtool.experiments.drive import (
     Drives,
     Driving,
@@ -32,9 +32,10 @@ from sdmtool.experiments.drive import (
     route_from_sequence,
 )
 from sdmtool.experiments.setup import CaseMemory, run_records
-from sdmtool.recipe import Case, load_recipe
+from sdmtool.recipe.case_layout import build_codec
+from sdmtool.recipe.load import load_recipe
+from sdmtool.recipe.model import Case
 from sdmtool.report.agreement import FITTED, agreement_cells, agreement_summary
-from sdmtool.sim import calibrate
 from sdmtool.sim import navigation as nav
 from sdmtool.sim.arena import Box, Texture
 from sdmtool.sim.camera import Camera, render
@@ -226,7 +227,7 @@ def test_the_calibrated_case_is_the_bitwise_one_copy_navigation_cell(tmp_path):
         calibrate.calibrated_case(str(ROOT / "recipes/replay.toml"), "navigation-5copies_encoding=nbc")
     # What the agreement counts as fitted is what the calibration fits: recipe, row and figure,
     # and the calibration's target is the paper's figure in that cell.
-    from sdmtool.report.reference import paper_table4
+    from sdmtool.paper.reference import paper_table4
 
     paper = paper_table4()
     for testbed, (recipe, _, target, *_rest) in calibrate.TESTBEDS.items():

@@ -16,14 +16,14 @@ import pytest
 from fixtures_datasets import write_recipe_file
 from recipe_texts import arm_text, nav_text
 
-from sdmtool import runner
 from sdmtool.dataset import load_dataset
-from sdmtool.encoding.case_layout import build_codec
 from sdmtool.experiments import manipulation
 from sdmtool.experiments.setup import CaseMemory, run_records
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.case_layout import build_codec
+from sdmtool.recipe.load import load_recipe
 from sdmtool.report.agreement import agreement_cells, agreement_summary, factor
 from sdmtool.report.findings import ERRORS, NO_WINNER, SEPARATION, count_holding, findings
+from sdmtool.runs import runner
 
 NAV = nav_text("dyn", 'copies = 1\nspread = 0\nradius = "dynamic"\nradius_factor = 1.5\ncalibration_frames = 3\n{extra}')
 

@@ -29,7 +29,7 @@ from sdmtool.experiments.drive import (
     drive,
     drive_metrics,
 )
-from sdmtool.recipe import Case
+from sdmtool.recipe.model import Case
 from sdmtool.sim import navigation as nav
 from sdmtool.sim.camera import Camera
 

@@ -28,8 +28,8 @@ from recipe_texts import (
     variants_text,
 )
 
-from sdmtool import runner
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.load import load_recipe
+from sdmtool.runs import runner
 
 RESULTS = variants_text(
     "mini",

@@ -15,12 +15,12 @@ import pytest
 from fixtures_datasets import write_recipe_file
 from recipe_texts import ONE_AND_FIVE_COPIES, arm_text, nav_text
 
-from sdmtool import runner
 from sdmtool.dataset import load_dataset
-from sdmtool.encoding.case_layout import build_codec
 from sdmtool.experiments.setup import CaseMemory, run_records
 from sdmtool.memory import SDM
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.case_layout import build_codec
+from sdmtool.recipe.load import load_recipe
+from sdmtool.runs import runner
 
 NAV = nav_text("claims", "{memory}")
 

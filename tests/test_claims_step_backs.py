@@ -16,7 +16,8 @@ import pytest
 
 from sdmtool.dataset import ingest
 from sdmtool.experiments import run_protocol
-from sdmtool.recipe import StartSet, load_recipe
+from sdmtool.recipe.load import load_recipe
+from sdmtool.recipe.model import StartSet
 from sdmtool.report.drive import loop_text
 from sdmtool.sim import navigation as nav
 

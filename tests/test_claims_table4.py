@@ -18,11 +18,11 @@ from fixtures_datasets import write_recipe_file
 from recipe_texts import arm_text, variant
 from test_claims import ScriptedMemory
 
-from sdmtool import runner
 from sdmtool.experiments.setup import CaseMemory
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.load import load_recipe
 from sdmtool.report import build_report
 from sdmtool.report.findings import ERRORS
+from sdmtool.runs import runner
 
 # One variant per encoding, the memory and loop of test_claims.py's scripted runs.
 BY_ENCODING = (variant("bitwise", encoding='name = "nbc"') + variant("arithmetic", encoding='name = "arithmetic"')

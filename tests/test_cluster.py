@@ -18,10 +18,11 @@ import pytest
 from click.testing import CliRunner
 from test_runner import RECIPE
 
-from sdmtool import cluster, runner
 from sdmtool.cli import main
+from sdmtool.cluster import scheduler as cluster
 from sdmtool.errors import UsageError
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.load import load_recipe
+from sdmtool.runs import runner
 
 distributed = pytest.importorskip("distributed")
 
@@ -323,8 +324,8 @@ def test_captured_returns_case_errors_as_values():
 
 
 def test_workers_memory_limits_are_checked_before_anything_is_submitted(tmp_path, data_dir, scheduler_address, monkeypatch):
-    from sdmtool import footprint
     from sdmtool.errors import RecipeError
+    from sdmtool.runs import footprint
 
     planned = runner.plan(load_recipe(recipe_file(tmp_path, data_dir)), tmp_path / "results")
     both_workers(scheduler_address)

@@ -14,11 +14,10 @@ from click.testing import CliRunner
 from faults import failing_writes
 from outputs import finished_report, finished_run, leftovers, snapshot
 
-from sdmtool.atomic import atomic_open, write_together
+from sdmtool.atomic import atomic_open, atomic_write_bytes, write_together
 from sdmtool.cli import main
 from sdmtool.dataset import load_dataset
 from sdmtool.errors import ResultsError
-from sdmtool.results import atomic_write_bytes
 
 RECORDINGS = Path(__file__).parent.parent / "datasets" / "recordings" / "manipulation"
 FAULTS = pytest.mark.parametrize(

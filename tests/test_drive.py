@@ -23,7 +23,6 @@ from recipe_texts import drive_case
 from sdmtool.cli import main
 from sdmtool.dataset import Dataset, Sequence, ingest, save_dataset
 from sdmtool.dataset.preprocess import Preprocessing
-from sdmtool.encoding.case_layout import build_codec
 from sdmtool.errors import DatasetError, RecipeError
 from sdmtool.experiments.drive import (
     Driving,
@@ -42,7 +41,9 @@ from sdmtool.experiments.drive import (
 )
 from sdmtool.experiments.metrics import wilson_interval
 from sdmtool.experiments.setup import CaseMemory, run_records
-from sdmtool.recipe import Case, StartSet, recipe_from_dict
+from sdmtool.recipe.case_layout import build_codec
+from sdmtool.recipe.load import recipe_from_dict
+from sdmtool.recipe.model import Case, StartSet
 from sdmtool.report import build_report
 from sdmtool.sim import navigation as nav
 from sdmtool.sim.arena import Box, Texture

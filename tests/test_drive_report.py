@@ -13,7 +13,7 @@ from sdmtool.report.drive import (
     start_marker,
     write_drive_report,
 )
-from sdmtool.results import CaseResult
+from sdmtool.results.files import CaseResult
 
 
 def drive_case(stops: list[str]) -> CaseResult:

@@ -13,7 +13,6 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from recipe_texts import START_NEAR, THEORY_VARIANT, arm_variant, nav_variant, variants_text
 
-from sdmtool import runner
 from sdmtool.cli import main
 from sdmtool.dataset import Dataset, Sequence, load_dataset
 from sdmtool.experiments.metrics import query_distances, query_positions
@@ -22,8 +21,9 @@ from sdmtool.export.drive import drive
 from sdmtool.export.inputs import ExportInput
 from sdmtool.export.topics import topic_names
 from sdmtool.export.writer import encode_mcap
-from sdmtool.recipe import load_recipe
-from sdmtool.results import encode_result, load_results, write_result
+from sdmtool.recipe.load import load_recipe
+from sdmtool.results.files import encode_result, load_results, write_result
+from sdmtool.runs import runner
 
 RECIPE = variants_text(
     "mini",

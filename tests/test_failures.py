@@ -13,7 +13,7 @@ from test_runner import RECIPE, write_recipe
 
 from sdmtool.cli import main
 from sdmtool.errors import RecipeError
-from sdmtool.failures import case_message, exception_record, keep_traceback
+from sdmtool.runs.failures import case_message, exception_record, keep_traceback
 
 RESULT = Path("results/r/c.json")
 

@@ -11,10 +11,10 @@ from click.testing import CliRunner
 from recipe_texts import nav_text
 from test_runner import write_recipe
 
-from sdmtool import footprint, runner
 from sdmtool.cli import main
 from sdmtool.errors import RecipeError, UsageError
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.load import load_recipe
+from sdmtool.runs import footprint, runner
 
 GiB = 2**30
 

@@ -112,7 +112,7 @@ def test_run_while_a_result_is_being_written(tmp_path, data_dir, signum):
 def test_run_while_a_case_computes_then_resume(tmp_path, data_dir, signum):
     recipe = write_recipe(tmp_path, data_dir)
     out = tmp_path / "results"
-    done = interrupted(tmp_path, "sdmtool.runner:_execute", "before", 2, ["run", str(recipe), "--out", str(out), "-q", "-j", "1"], signum)
+    done = interrupted(tmp_path, "sdmtool.runs.runner:_execute", "before", 2, ["run", str(recipe), "--out", str(out), "-q", "-j", "1"], signum)
     assert_stopped(done, signum)
     assert leftovers(tmp_path) == [] and len(list(out.rglob("*.json"))) == 1  # the finished case is kept
     again = CliRunner().invoke(main, ["run", str(recipe), "--out", str(out), "-q", "-j", "1"])

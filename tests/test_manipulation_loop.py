@@ -14,10 +14,9 @@ from click.testing import CliRunner
 from fixtures_datasets import _times, saved, write_recipe_file
 from recipe_texts import ARM_LAYOUT, CLOSED_LOOP, dataset_table, recipe_text
 
+from sdmtool.calibration.unit import learnt_records, sum_code_width
 from sdmtool.cli import main
 from sdmtool.dataset import Dataset, Sequence, load_dataset
-from sdmtool.encoding.case_layout import build_codec
-from sdmtool.encoding.unit_fit import learnt_records, sum_code_width
 from sdmtool.encoding.units import (
     FITTED_CELLS,
     PAPER_SUM_CODE_BITS,
@@ -29,7 +28,8 @@ from sdmtool.experiments import run_protocol
 from sdmtool.experiments.manipulation import _closed_loops
 from sdmtool.experiments.metrics import query_distances, query_positions
 from sdmtool.experiments.setup import CaseMemory, run_records
-from sdmtool.recipe import recipe_from_dict
+from sdmtool.recipe.case_layout import build_codec
+from sdmtool.recipe.load import recipe_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 JOINTS = [f"j{k}" for k in range(1, 7)]

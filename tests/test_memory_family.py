@@ -22,7 +22,7 @@ from sdmtool.memory.activation import (
     selected_probability,
 )
 from sdmtool.memory.activation_kernels import masked_scan_many, masked_scan_many_parallel
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.load import load_recipe
 
 
 def _pack(rows: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from recipe_texts import CLOSED_LOOP, arm_variant, nav_variant, variants_text
 from test_runner import RECIPE, write_recipe
 
 from sdmtool.cli import main
-from sdmtool.memory_warnings import case_notes, memory_warnings
+from sdmtool.results.memory_warnings import case_notes, memory_warnings
 
 
 def navigation(fallbacks: int, activated: float = 3.0, locations: int = 10) -> dict:

@@ -19,10 +19,10 @@ from sdmtool.cli import main
 from sdmtool.dataset import load_dataset
 from sdmtool.export import export_results
 from sdmtool.report import build_report
+from sdmtool.runs.summary import format_rows
 from sdmtool.sim import navigation
 from sdmtool.sim.camera import Camera
 from sdmtool.sim.recordings import simulate_navigation
-from sdmtool.summary import format_rows
 
 RECORDINGS = Path(__file__).parent.parent / "datasets" / "recordings" / "manipulation"
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from sdmtool.errors import RecipeError
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.load import load_recipe
 
 GOOD = """
 name = "demo"

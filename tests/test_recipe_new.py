@@ -15,8 +15,8 @@ from fixtures_datasets import manipulation_dataset, navigation_dataset, saved
 from sdmtool.cli import main
 from sdmtool.dataset import Dataset, Sequence
 from sdmtool.encoding.units import UNIT
-from sdmtool.recipe import load_recipe
-from sdmtool.recipe_new import median_step
+from sdmtool.recipe.load import load_recipe
+from sdmtool.recipe.new import median_step
 
 T0 = 1_700_000_000_000_000_000
 

@@ -16,7 +16,7 @@ from fixtures_datasets import write_recipe_file
 from recipe_texts import ONE_AND_FIVE_COPIES, arm_text
 
 from sdmtool.cli import main
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.load import load_recipe
 
 STUDY = arm_text("study", "seed = 1", tail='[report]\ngroup_by = "memory.spread"\nplots = false\n'
                  "[sweep]\n\"memory.spread\" = [5, 10]\n" + ONE_AND_FIVE_COPIES)

@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from outputs import finished_run
 
 from sdmtool.cli import main
-from sdmtool.results import RESULT_SCHEMA, encode_result, read_result
+from sdmtool.results.files import RESULT_SCHEMA, encode_result, read_result
 
 
 def report_error(folder, tmp_path) -> str:

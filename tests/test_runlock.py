@@ -15,9 +15,9 @@ import time
 
 from test_runner import RECIPE, write_recipe
 
-from sdmtool import runlock, runner
-from sdmtool.recipe import load_recipe
-from sdmtool.results import read_result
+from sdmtool.recipe.load import load_recipe
+from sdmtool.results.files import read_result
+from sdmtool.runs import runlock, runner
 
 SWEEP = RECIPE.replace('"encoding.name" = ["nbc", "arithmetic"]', '"encoding.name" = ["nbc", "arithmetic"]\n"memory.seed" = [1, 2, 3]')
 
@@ -118,7 +118,7 @@ def test_a_released_claim_without_a_result_is_computed_by_the_waiting_run(tmp_pa
 HOLD = """
 import sys, time
 from pathlib import Path
-from sdmtool import runlock
+from sdmtool.runs import runlock
 claim = runlock.try_claim(Path(sys.argv[1]))
 print("held", flush=True)
 time.sleep(120)

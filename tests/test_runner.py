@@ -7,9 +7,9 @@ import numpy as np
 from click.testing import CliRunner
 from recipe_texts import START_NEAR, arm_variant, nav_variant, variants_text
 
-from sdmtool import runner
 from sdmtool.cli import main
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.load import load_recipe
+from sdmtool.runs import runner
 
 # Two cases a dataset, swept over two encodings: the four cases most runner tests run.
 RECIPE = variants_text(
@@ -225,7 +225,7 @@ def test_report_refuses_unknown_format_and_empty_results(tmp_path, data_dir):
     # A folder holding only a failed case has nothing to report: refused, nothing written.
     failed = tmp_path / "failed"
     (failed / "x").mkdir(parents=True)
-    from sdmtool.results import write_result
+    from sdmtool.results.files import write_result
 
     record = json.loads(next((tmp_path / "r").rglob("*.json")).read_text())
     record.update(status="failed", error="boom")
@@ -279,7 +279,7 @@ def test_results_are_readable_by_others_and_never_pair_with_stale_arrays(tmp_pat
     import os
     import stat
 
-    from sdmtool.results import write_result
+    from sdmtool.results.files import write_result
 
     path = tmp_path / "r" / "case.json"
     write_result(path, {"case": {"name": "c", "recipe": "r"}, "status": "ok"}, {"a": np.arange(3)})

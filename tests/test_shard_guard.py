@@ -18,9 +18,9 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from sdmtool import footprint
 from sdmtool.cli import main
 from sdmtool.errors import RecipeError
+from sdmtool.runs import footprint
 
 pytest.importorskip("distributed")
 
@@ -108,7 +108,7 @@ def test_the_example_on_workers_too_small_even_together_is_refused_before_anythi
 
 
 def test_a_local_memory_limit_is_parsed_and_a_bad_one_is_one_line():
-    from sdmtool import cluster
+    from sdmtool.cluster import scheduler as cluster
 
     assert cluster.parse_scheduler("local:2:600MiB") == cluster.Scheduler(local_workers=2, memory_limit=600 * MiB)
     assert cluster.parse_scheduler("local:3:1.5GB").memory_limit == 1_500_000_000
@@ -150,7 +150,7 @@ def _payload(name: str, shards: int = 1) -> dict:
 
 def test_sharded_cases_run_one_at_a_time_beside_unsharded_ones():
     # Each sharded case puts a shard on every worker: two at once could fill the workers' memory.
-    from sdmtool import cluster
+    from sdmtool.cluster import scheduler as cluster
 
     client = _HoldingClient()
     executor = cluster.DaskExecutor(client, {}, shards={"big-b": 2})

@@ -74,7 +74,7 @@ def assert_same_memory(single: SDM, sharded: ShardedSDM, cues: np.ndarray) -> No
 @pytest.fixture(scope="module")
 def client():
     distributed = pytest.importorskip("distributed")
-    from sdmtool import cluster
+    from sdmtool.cluster import scheduler as cluster
 
     with cluster.local_cluster(2) as lc, distributed.Client(lc) as c:
         yield c
@@ -311,9 +311,9 @@ def _runs_by_shards(client, tmp_path, recipe_text) -> tuple[dict[int, dict], dic
     from click.testing import CliRunner
     from test_cluster import outcomes
 
-    from sdmtool import runner
     from sdmtool.cli import main
-    from sdmtool.recipe import load_recipe
+    from sdmtool.recipe.load import load_recipe
+    from sdmtool.runs import runner
 
     found, placed = {}, {0: _shards_placed(client)}
     for shards, extra in ((1, []), (3, ["--scheduler", client.scheduler.address])):

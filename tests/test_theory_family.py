@@ -198,7 +198,7 @@ def test_family_recipe_gives_kanerva_his_own_radius():
     from pathlib import Path
 
     from sdmtool.memory.activation import hamming_probability
-    from sdmtool.recipe import load_recipe
+    from sdmtool.recipe.load import load_recipe
 
     widths = {("navigation-replay", "nbc"): 40_960, ("navigation-replay", "sum-code"): 81_920,
               ("manipulation-closed-loop", "nbc"): 384, ("manipulation-closed-loop", "sum-code"): 3_766}

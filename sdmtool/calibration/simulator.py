@@ -12,8 +12,8 @@ of Table IV is then a prediction (docs/simulation.md, "The calibrated figures"):
   are), on the closest-to-mean increase (46.17 %) of its autonomous runs, the same case of
   `recipes/table4.toml`.
 
-    python -m sdmtool.sim.calibrate [--testbed paper]     # or: make calibrate
-    python -m sdmtool.sim.calibrate [--testbed paper] --check
+    python -m sdmtool.calibration.simulator [--testbed paper]     # or: make calibrate
+    python -m sdmtool.calibration.simulator [--testbed paper] --check
 
 `--check` reruns only the shipped value's figure, through the same path, and exits 1 when it lies
 more than `CHECK_TOLERANCE` (2 %) from the target: the shipped calibration still holds.
@@ -37,7 +37,8 @@ from tqdm import tqdm
 
 from sdmtool.dataset import ingest
 from sdmtool.experiments import run_protocol
-from sdmtool.recipe import Case, load_recipe
+from sdmtool.recipe.load import load_recipe
+from sdmtool.recipe.model import Case
 from sdmtool.sim import navigation
 from sdmtool.sim.recordings import NAVIGATION_FILES
 from sdmtool.sources.write import write_recording

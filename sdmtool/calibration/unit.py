@@ -1,7 +1,7 @@
 """Rerun the manipulation domain's one calibrated figure: the unit at which the learnt PA10
 trajectory's sum-code is the paper's 22,384 bits (`units.py` says why and what it sets).
 
-    python -m sdmtool.encoding.unit_fit        # or: make calibrate
+    python -m sdmtool.calibration.unit        # or: make calibrate
 
 It prints the width in whole degrees and millimetres, the bound no PA10 trajectory can pass in
 those units, the interval of units that give 22,384 bits and the one taken, and checks the
@@ -16,7 +16,7 @@ from sdmtool.encoding.units import PAPER_SUM_CODE_BITS, UNIT, fit_unit, max_bits
 def learnt_records(dataset_path: str = "datasets/pa10", learn: str = "pa10_learn") -> dict:
     """The learnt run's item records (as the manipulation protocol makes them)."""
     from sdmtool.dataset import load_dataset
-    from sdmtool.experiments.setup import run_records
+    from sdmtool.recipe.case_layout import run_records
 
     dataset = load_dataset(dataset_path)
     k = [s.label for s in dataset.sequences].index(learn)

@@ -14,7 +14,7 @@ The rule is decided per dataset when the sweep starts, from the workers connecte
 Results always come back to the client, which writes them; workers need no access to the results.
 
 Before any case is submitted, each worker's memory limit (or, without one, the memory its host has
-available) must hold as many of the largest cases as the worker runs at once (`sdmtool.footprint`).
+available) must hold as many of the largest cases as the worker runs at once (`sdmtool.runs.footprint`).
 A case whose memory fits the cluster but not one worker runs sharded: left at `memory.shards = 1`
 it gets the fewest shards that fit (one per worker at most), and the client says so; one that fits
 nowhere is refused before anything is submitted, naming the recipe key to change.
@@ -36,8 +36,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from sdmtool import footprint, runner
 from sdmtool.errors import UsageError
+from sdmtool.runs import footprint, runner
 
 try:
     from distributed import WorkerPlugin as _WorkerPlugin

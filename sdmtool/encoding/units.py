@@ -12,7 +12,7 @@ trajectory gives 4,244 bits, and no PA10 trajectory within the +-255 deg joint l
 unit u, the same for every value: u degrees of an angle, u millimetres of a position. `fit_unit`
 finds the u at which the learnt PA10 trajectory's sum-code is the paper's 22,384 bits, through the
 real codec (`unit_fit.py`); `UNIT` is that figure, committed, and `python -m
-sdmtool.encoding.unit_fit` (or `make calibrate`) reruns the fit.
+sdmtool.calibration.unit` (or `make calibrate`) reruns the fit.
 
 That fitted cell is the sum-code rows' vector bits (`FITTED_CELLS`); it is not one of Table IV's
 six agreement columns, so every distance, increase and error in the manipulation rows stays a
@@ -27,7 +27,7 @@ from collections.abc import Callable
 
 PAPER_SUM_CODE_BITS = 22_384  # section VI-B: the manipulation item's sum-code width
 # The fitted unit: degrees of a joint or tool angle, millimetres of a tool position, per unit
-# (one sum-code bit). Rerun: python -m sdmtool.encoding.unit_fit
+# (one sum-code bit). Rerun: python -m sdmtool.calibration.unit
 UNIT = 0.18
 # Which Table IV cells the fit sets, as (domain, mode, copies, column): the report's agreement
 # section reports them as fitted. The vector bits are not among the six agreement columns.

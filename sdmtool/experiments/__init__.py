@@ -11,7 +11,7 @@ if TYPE_CHECKING:  # the protocols (and their heavy imports) load only when a ca
     import numpy as np
 
     from sdmtool.dataset import Dataset
-    from sdmtool.recipe import Case
+    from sdmtool.recipe.model import Case
 
 
 def run_protocol(case: Case, dataset: Dataset | None) -> tuple[dict, dict[str, np.ndarray]]:
@@ -40,7 +40,7 @@ def run_protocol(case: Case, dataset: Dataset | None) -> tuple[dict, dict[str, n
 def _resolved(case: Case, dataset: Dataset) -> Case:
     """The case with its layout fitted to the dataset (as the recipe check does when the dataset is
     there at load time; a case planned before its dataset existed gets it here)."""
-    from sdmtool.recipe_check import resolve_layout
+    from sdmtool.recipe.check import resolve_layout
 
     layout, problems = resolve_layout(case.layout, dataset.outline())
     if problems:

@@ -32,7 +32,6 @@ from sdmtool.dataset import Dataset, Sequence
 from sdmtool.dataset.preprocess import Preprocessing, preprocess_frame
 from sdmtool.dataset.runs import run_index
 from sdmtool.encoding import Codec
-from sdmtool.encoding.case_layout import build_codec
 from sdmtool.errors import DatasetError
 from sdmtool.experiments.metrics import (
     prediction_errors,
@@ -42,7 +41,8 @@ from sdmtool.experiments.metrics import (
     wilson_interval,
 )
 from sdmtool.experiments.setup import CaseMemory, queries_note, run_records, vector_bits
-from sdmtool.recipe import Case, StartSet
+from sdmtool.recipe.case_layout import build_codec
+from sdmtool.recipe.model import Case, StartSet
 from sdmtool.sim.arena import ARENA_X, ARENA_Y, Arena, clearance
 from sdmtool.sim.camera import Camera, render
 from sdmtool.sim.navigation import (

@@ -20,7 +20,6 @@ import numpy as np
 
 from sdmtool.dataset import Dataset
 from sdmtool.dataset.runs import run_index
-from sdmtool.encoding.case_layout import joint_fields
 from sdmtool.experiments.metrics import (
     prediction_errors,
     query_distances,
@@ -35,7 +34,8 @@ from sdmtool.experiments.setup import (
     run_records,
     vector_bits,
 )
-from sdmtool.recipe import Case
+from sdmtool.recipe.case_layout import joint_fields
+from sdmtool.recipe.model import Case
 
 
 def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.ndarray]]:

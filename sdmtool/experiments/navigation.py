@@ -15,7 +15,6 @@ import numpy as np
 
 from sdmtool.dataset import Dataset
 from sdmtool.dataset.runs import run_index
-from sdmtool.encoding.case_layout import build_codec
 from sdmtool.experiments.metrics import (
     prediction_errors,
     query_distances,
@@ -29,7 +28,8 @@ from sdmtool.experiments.setup import (
     run_records,
     vector_bits,
 )
-from sdmtool.recipe import Case
+from sdmtool.recipe.case_layout import build_codec
+from sdmtool.recipe.model import Case
 
 
 def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.ndarray]]:

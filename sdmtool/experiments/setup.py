@@ -1,5 +1,5 @@
 """Turn a resolved case into its parts: the records of a run, a memory (its layout and codec are
-built in encoding/case_layout.py, below the recipe layer).
+built in recipe/case_layout.py, below the recipe layer).
 
 Here and there recipe settings meet the encoding and memory APIs, so the protocols stay about the
 protocol.
@@ -9,17 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from sdmtool.dataset import Dataset, Sequence
+from sdmtool.dataset import Dataset
 from sdmtool.dataset.runs import run_index
 from sdmtool.encoding import Codec
-from sdmtool.encoding.case_layout import POSE_FIELDS, build_codec, joint_field_names
 from sdmtool.errors import DatasetError
 from sdmtool.memory import SDM
 from sdmtool.memory.sharded import ShardedSDM, shard_client
-from sdmtool.recipe import Case
-
-# Recorded times go into the navigation item as 4-byte Unix seconds, as in the paper's eq. 3.
-_NS_PER_S = 1_000_000_000
+from sdmtool.recipe.case_layout import build_codec, run_records
+from sdmtool.recipe.model import Case
 
 
 def case_codec(case: Case, dataset: Dataset) -> Codec:
@@ -29,30 +26,6 @@ def case_codec(case: Case, dataset: Dataset) -> Codec:
         return build_codec(case)
     learn = run_index(dataset, case.dataset.learn, "dataset.learn")
     return build_codec(case, run_records(dataset.sequences[learn], learn, dataset.kind))
-
-
-def run_records(sequence: Sequence, seq_id: int, kind: str) -> dict[str, np.ndarray]:
-    """The layout's field values for every frame of one run (seq_id and i numbered here)."""
-    f = sequence.fields
-    n = len(f["log_time_ns"])
-    index = np.arange(n)
-    if kind == "navigation":
-        return {
-            "image": f["image"],
-            "seq_id": np.full(n, seq_id, dtype=np.uint32),
-            "i": index.astype(np.uint32),
-            "timestamp": (f["stamp_ns"] // _NS_PER_S).astype(np.uint32),
-            "motion": f["motion"].astype(np.uint8),
-        }
-    if kind == "manipulation":
-        joints = f["joints"]
-        records = {name: joints[:, k].astype(np.float64) for k, name in enumerate(joint_field_names(joints.shape[1]))}
-        if "pose" in f:  # a joints-only dataset has none
-            records.update({name: f["pose"][:, k].astype(np.float64) for k, name in enumerate(POSE_FIELDS)})
-        records["seq_id"] = np.full(n, seq_id, dtype=np.int32)
-        records["i"] = index.astype(np.int32)
-        return records
-    raise DatasetError(f"dataset kind {kind!r} has no item layout; expected navigation or manipulation")
 
 
 def pick_runs(dataset: Dataset, case: Case) -> tuple[int, list[int]]:

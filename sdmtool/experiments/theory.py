@@ -35,7 +35,7 @@ from sdmtool.memory.activation import (
     karlsson_activated,
     selected_probability,
 )
-from sdmtool.recipe import Case
+from sdmtool.recipe.model import Case
 
 SE_TOLERANCE = 3.0          # activation checks: standard errors
 RECALL_TOLERANCE = 0.01     # recall checks: absolute bit-error share, on top of 3 standard errors

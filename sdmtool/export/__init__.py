@@ -22,7 +22,7 @@ from sdmtool.export.drive import drive
 from sdmtool.export.inputs import ExportInput, read_input
 from sdmtool.export.replay import replay
 from sdmtool.export.writer import write_mcap
-from sdmtool.results import CaseResult, load_results
+from sdmtool.results.files import CaseResult, load_results
 
 EXPORTERS: dict[str, Callable[[ExportInput], Any]] = {
     "navigation-replay": replay,

@@ -20,8 +20,8 @@ from pydantic import ValidationError
 
 from sdmtool.dataset import Dataset, Sequence, load_dataset
 from sdmtool.errors import ResultsError
-from sdmtool.recipe import Case
-from sdmtool.results import CaseResult
+from sdmtool.recipe.model import Case
+from sdmtool.results.files import CaseResult
 
 RERUN = "rerun its recipe"
 
@@ -78,7 +78,7 @@ class ExportInput:
 def read_input(result: CaseResult, datasets: dict[str, tuple[Dataset, str]]) -> ExportInput:
     """Check one finished result and load what its export needs; `datasets` caches (dataset, content
     sha256) by path, so cases on one dataset read it once."""
-    from sdmtool.runner import result_digest  # the runner's own formula for a result's hash
+    from sdmtool.results.files import result_digest  # the runner's own formula for a result's hash
 
     path, record = result.path, result.record
     side = path.with_suffix(".npz")

@@ -16,8 +16,8 @@ from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
+from sdmtool.atomic import atomic_write_bytes
 from sdmtool.export.messages import JsonMessage, Out
-from sdmtool.results import atomic_write_bytes
 
 
 def descriptor_set(message_class: type) -> bytes:

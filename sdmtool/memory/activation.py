@@ -30,12 +30,10 @@ import math
 
 import numpy as np
 
+from sdmtool.paper.reference import DEFAULT_K
+
 DESIGNS = ("hamming", "selected-coordinates", "hyperplane", "karlsson")
 MASKED = ("selected-coordinates", "hyperplane", "karlsson")
-# Jaeckel's own examples (D = 1000 address bits, about 0.1 % of the locations fire):
-# selected coordinates k = 10 (2^-10), hyperplane k = 3 on addresses with 100 ones (0.1^3);
-# Karlsson's masks as Jaeckel's selected coordinates.
-DEFAULT_K = {"selected-coordinates": 10, "hyperplane": 3, "karlsson": 10}
 KARLSSON_MAX_K = 20  # 2^k locations per mask: a million at most
 
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from sdmtool.encoding.codec import Codec, make_codec
 from sdmtool.encoding.layout import (
     ORIENTATION_FIELDS,
@@ -18,12 +20,11 @@ from sdmtool.encoding.layout import (
     trajectory_ranges,
     with_overrides,
 )
+from sdmtool.errors import DatasetError
 
-if TYPE_CHECKING:  # only for the hints: the recipe layer imports this module
-    import numpy as np
-
-    from sdmtool.dataset.model import DatasetOutline
-    from sdmtool.recipe import Case
+if TYPE_CHECKING:  # only for the hints
+    from sdmtool.dataset.model import DatasetOutline, Sequence
+    from sdmtool.recipe.model import Case
 
 POSE_FIELDS = (*POSITION_FIELDS, *ORIENTATION_FIELDS)
 _PA10_JOINTS = 6  # the manipulation preset before its dataset is known (a recipe checked without it)
@@ -76,3 +77,31 @@ def record_fields(outline: DatasetOutline) -> dict[str, tuple[str, tuple[int, ..
     joints = outline.fields.get("joints", ("float64", (0,)))[1]
     names = [*joint_field_names(joints[0] if joints else 0), *(POSE_FIELDS if outline.has_pose else ())]
     return {**{n: ("float64", ()) for n in names}, "seq_id": ("int32", ()), "i": ("int32", ())}
+
+
+# Recorded times go into the navigation item as 4-byte Unix seconds, as in the paper's eq. 3.
+_NS_PER_S = 1_000_000_000
+
+
+def run_records(sequence: Sequence, seq_id: int, kind: str) -> dict[str, np.ndarray]:
+    """The layout's field values for every frame of one run (seq_id and i numbered here)."""
+    f = sequence.fields
+    n = len(f["log_time_ns"])
+    index = np.arange(n)
+    if kind == "navigation":
+        return {
+            "image": f["image"],
+            "seq_id": np.full(n, seq_id, dtype=np.uint32),
+            "i": index.astype(np.uint32),
+            "timestamp": (f["stamp_ns"] // _NS_PER_S).astype(np.uint32),
+            "motion": f["motion"].astype(np.uint8),
+        }
+    if kind == "manipulation":
+        joints = f["joints"]
+        records = {name: joints[:, k].astype(np.float64) for k, name in enumerate(joint_field_names(joints.shape[1]))}
+        if "pose" in f:  # a joints-only dataset has none
+            records.update({name: f["pose"][:, k].astype(np.float64) for k, name in enumerate(POSE_FIELDS)})
+        records["seq_id"] = np.full(n, seq_id, dtype=np.int32)
+        records["i"] = index.astype(np.int32)
+        return records
+    raise DatasetError(f"dataset kind {kind!r} has no item layout; expected navigation or manipulation")

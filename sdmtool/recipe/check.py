@@ -101,7 +101,7 @@ def _arm_layout(layout, outline: DatasetOutline):
 
 
 def _field_problems(layout, outline: DatasetOutline) -> list[str]:
-    from sdmtool.encoding.case_layout import record_fields
+    from sdmtool.recipe.case_layout import record_fields
 
     given = record_fields(outline)
     problems = []
@@ -117,7 +117,7 @@ def _field_problems(layout, outline: DatasetOutline) -> list[str]:
 
 def check_layout_for_protocol(layout_names: list[str], protocol) -> list[str]:
     """The closed loop reads the joints back from each recalled item."""
-    from sdmtool.encoding.case_layout import joint_fields
+    from sdmtool.recipe.case_layout import joint_fields
 
     if protocol.name == "manipulation-closed-loop" and not joint_fields(layout_names):
         return ["layout: the manipulation closed loop needs joint fields j1..jN in the item; the layout has none"]
@@ -127,7 +127,7 @@ def check_layout_for_protocol(layout_names: list[str], protocol) -> list[str]:
 def describe_layouts(cases) -> list[str]:
     """What `--dry-run` prints about the item layouts: one block per distinct layout (naming the cases
     that use it) with every field's dtype, unit, range, resolution, role and width per encoding."""
-    from sdmtool.encoding.case_layout import build_codec
+    from sdmtool.recipe.case_layout import build_codec
 
     groups: dict[str, list] = {}
     for case in cases:

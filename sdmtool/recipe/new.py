@@ -141,7 +141,7 @@ def median_step(dataset: Dataset, encoding: str) -> float:
     the item over the learnt ranges at the paper's unit, `trajectory_ranges`)."""
     from sdmtool.encoding import make_codec, manipulation_layout
     from sdmtool.encoding.layout import trajectory_ranges
-    from sdmtool.experiments.setup import run_records
+    from sdmtool.recipe.case_layout import run_records
 
     outline = dataset.outline()
     records = run_records(dataset.sequences[0], 0, dataset.kind)
@@ -178,7 +178,7 @@ def _q(text: str) -> str:
 
 def write_recipe(dataset_dir: str | Path, out: str | Path, *, force: bool = False) -> Path:
     """Write the recipe for `dataset_dir` to `out` (refused if it exists, unless `force`)."""
-    from sdmtool.results import atomic_write_bytes
+    from sdmtool.atomic import atomic_write_bytes
 
     out = Path(out)
     if out.suffix != ".toml":

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pandas as pd
 
+from sdmtool.atomic import atomic_write_bytes
 from sdmtool.errors import ResultsError, UsageError
-from sdmtool.results import CaseResult, atomic_write_bytes, load_results
+from sdmtool.results.files import CaseResult, load_results
 
 FORMATS = ("md", "csv", "tex")
 

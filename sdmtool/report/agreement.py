@@ -15,11 +15,11 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from sdmtool.paper.reference import METRICS
 from sdmtool.report.labels import by_label
-from sdmtool.report.reference import METRICS
 
 WITHIN = 2.0  # "within 2x"
-# The cells a calibration fits to the paper (sdmtool/sim/calibrate.py, TESTBEDS): recipe, domain,
+# The cells a calibration fits to the paper (sdmtool/calibration/simulator.py, TESTBEDS): recipe, domain,
 # mode, copies, metric. Every other cell is a prediction.
 FITTED = frozenset({
     ("table4", "navigation", "bitwise", 1, "inc_mean_pct"),  # the paper testbed's camera range

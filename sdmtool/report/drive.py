@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sdmtool.recipe import PAPER_MODE
+from sdmtool.atomic import atomic_write_bytes
+from sdmtool.paper.reference import PAPER_MODE
 from sdmtool.report.tables import _markdown, _num, _render_plain
-from sdmtool.results import CaseResult, atomic_write_bytes
+from sdmtool.results.files import CaseResult
 
 DOMAIN = "navigation-drive"
 _MODE_ORDER = ("bitwise", "sum-code", "arithmetic")
@@ -209,7 +210,7 @@ def _render_detail(frame: pd.DataFrame, fmt: str) -> str:
 
 def write_drive_report(results: list[CaseResult], out_dir: Path, formats: list[str], *, plots: bool) -> list[Path]:
     """The drive tables in each format and, with `plots`, the two figures; returns the files written."""
-    from sdmtool.memory_warnings import case_notes
+    from sdmtool.results.memory_warnings import case_notes
 
     found = drive_results(results)
     sets = {r.record["case"]["recipe"]: start_sets_text(r.metrics) for r in found}

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from sdmtool.memory.activation import DEFAULT_K
-from sdmtool.recipe import PAPER_MODE
-from sdmtool.results import CaseResult, atomic_write_bytes
+from sdmtool.atomic import atomic_write_bytes
+from sdmtool.paper.reference import DEFAULT_K, PAPER_MODE
+from sdmtool.results.files import CaseResult
 
 FAMILY_TABLE = "family"  # the `report.table` that routes a recipe's cases here
 _DOMAINS = {"manipulation": 0, "navigation": 1}

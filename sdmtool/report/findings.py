@@ -32,7 +32,7 @@ from collections.abc import Callable
 import numpy as np
 import pandas as pd
 
-from sdmtool.report.reference import KEY, paper_table4
+from sdmtool.paper.reference import KEY, paper_table4
 
 HOLDS, FAILS, NO_WINNER = "yes", "no", "no winner in the paper"
 # Values this close count as equal (ties): far below any printed digit, far above float noise.

@@ -9,7 +9,7 @@ from typing import Any
 
 import pandas as pd
 
-from sdmtool.recipe import dotted_value
+from sdmtool.recipe.model import dotted_value
 
 
 def report_label(case: dict[str, Any]) -> str:

@@ -15,10 +15,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
 import numpy as np  # noqa: E402
 
+from sdmtool.atomic import atomic_write_bytes  # noqa: E402
 from sdmtool.experiments.metrics import step_back_positions  # noqa: E402
-from sdmtool.recipe import PAPER_MODE  # noqa: E402
+from sdmtool.paper.reference import PAPER_MODE  # noqa: E402
 from sdmtool.report.tables import main_table  # noqa: E402
-from sdmtool.results import CaseResult, atomic_write_bytes  # noqa: E402
+from sdmtool.results.files import CaseResult  # noqa: E402
 
 _PDF_METADATA = {"CreationDate": None, "ModDate": None, "Producer": None}
 _PNG_METADATA = {"Software": None}

@@ -12,13 +12,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from sdmtool.memory_warnings import case_notes
-from sdmtool.recipe import PAPER_MODE
+from sdmtool.paper.reference import KEY, METRICS, PAPER_MODE, paper_table4
 from sdmtool.report.agreement import agreement_cells, agreement_summary
 from sdmtool.report.findings import NO_WINNER, count_holding, findings, within_noise
 from sdmtool.report.labels import by_label, natural_key, report_label
-from sdmtool.report.reference import KEY, METRICS, paper_table4
-from sdmtool.results import CaseResult
+from sdmtool.results.files import CaseResult
+from sdmtool.results.memory_warnings import case_notes
 
 _ORDER = {"manipulation": 0, "navigation": 1}
 
@@ -177,7 +176,7 @@ def transitions_table() -> pd.DataFrame:
 
 
 def write_transitions(out_dir: Path, formats: list[str]) -> list[Path]:
-    from sdmtool.results import atomic_write_bytes
+    from sdmtool.atomic import atomic_write_bytes
 
     frame = transitions_table()
     # Cells the paper leaves empty print as "-" (pandas' own text for a missing value varies by version).
@@ -193,7 +192,7 @@ def write_transitions(out_dir: Path, formats: list[str]) -> list[Path]:
 def write_tables(ours: pd.DataFrame, out_dir: Path, formats: list[str], extra: dict[str, pd.DataFrame] | None = None) -> list[Path]:
     """Write each recipe's main table beside the paper's (`<report.table>.<fmt>`), the findings with
     the agreement figure, and any `extra` tables (stem -> frame), in each format; return the files."""
-    from sdmtool.results import atomic_write_bytes
+    from sdmtool.atomic import atomic_write_bytes
 
     found = findings(ours)
     comparison = comparison_table(ours, found)

@@ -16,15 +16,23 @@ import zipfile
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sdmtool.atomic import atomic_open, write_together
+from sdmtool.atomic import cannot_write, atomic_open, write_together
 from sdmtool.errors import ResultsError
+
+if TYPE_CHECKING:
+    from sdmtool.recipe.model import Case
 
 RESULT_SCHEMA = 2  # 2: checksums of the file and of its side file
 _VERSIONED = ("sdmtool", "numpy", "numba", "rosbags", "mcap", "opencv-python-headless")
+
+
+def result_digest(case: Case, dataset_sha: str | None) -> str:
+    """A result's hash (the runner names result files by it; export checks them with it): its resolved case and the content of the dataset it ran on."""
+    return hashlib.sha256(f"{case.digest()}:{dataset_sha}".encode()).hexdigest()
 
 
 def package_versions() -> dict[str, str]:
@@ -35,20 +43,6 @@ def package_versions() -> dict[str, str]:
         except PackageNotFoundError:
             found[name] = "not installed"
     return found
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` atomically; a failed write (a full disk, a read-only folder) is a
-    ResultsError naming the file, and the previous file at `path` stays as it was."""
-    try:
-        with atomic_open(path) as f:
-            f.write(data)
-    except OSError as exc:
-        raise ResultsError(_cannot_write(path, exc)) from None
-
-
-def _cannot_write(path: Path, exc: OSError) -> str:
-    return f"{path}: cannot write there ({exc.strerror or exc}); the previous file, if any, is unchanged"
 
 
 @dataclass
@@ -116,7 +110,7 @@ def write_result(path: Path, record: dict[str, Any], arrays: dict[str, np.ndarra
         if not arrays:
             side.unlink(missing_ok=True)  # never leave an earlier run's arrays beside this result
     except OSError as exc:
-        raise ResultsError(_cannot_write(path, exc)) from None
+        raise ResultsError(cannot_write(path, exc)) from None
 
 
 def read_result(path: Path) -> dict[str, Any]:

@@ -9,7 +9,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from sdmtool.errors import SdmtoolError
-from sdmtool.footprint import format_bytes
+from sdmtool.runs.footprint import format_bytes
 
 TRACEBACK_ATTRIBUTE = "sdmtool_traceback"  # set where the case ran, so it survives pickling
 _MAX_DETAIL = 200

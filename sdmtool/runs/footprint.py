@@ -22,7 +22,7 @@ import numpy as np
 
 from sdmtool.dataset import Dataset
 from sdmtool.errors import DatasetError, RecipeError, UsageError
-from sdmtool.recipe import Case
+from sdmtool.recipe.model import Case
 
 # RSS of a worker process after importing sdmtool and compiling the kernels of a small case:
 # 195 MiB measured (numba 0.6x, numpy 2.x, x86-64); rounded up.
@@ -124,8 +124,8 @@ def _row_bytes(storage: str, address_width: int, item_width: int, number_itemsiz
 def _replay(case: Case, dataset: Dataset) -> Footprint:
     """Navigation replay and manipulation closed loop: one learning run, test (and start) runs."""
     from sdmtool.dataset.runs import run_index
-    from sdmtool.encoding.case_layout import build_codec
     from sdmtool.experiments.setup import pick_runs
+    from sdmtool.recipe.case_layout import build_codec
 
     codec = build_codec(case)
     m, proto = case.memory, case.protocol

@@ -5,9 +5,9 @@ Cases are independent, so the executor is the only thing that changes between ru
 process, on a local process pool, or on a cluster. `execute_case` is a plain top-level function
 over plain data, so it pickles to any worker.
 
-Before anything runs, each case's estimated peak memory (`sdmtool.footprint`) is checked against
+Before anything runs, each case's estimated peak memory (`sdmtool.runs.footprint`) is checked against
 the memory available, and the local pool runs only as many cases at once as fit. Each case is
-claimed (`sdmtool.runlock`) just before it is submitted: a second run on the same --out computes
+claimed (`sdmtool.runs.runlock`) just before it is submitted: a second run on the same --out computes
 only cases no one holds, waits for those another run holds, and takes over the claims of runs that
 were killed. A failed case is one line in the tool's words; its exception goes to its result file.
 """
@@ -17,7 +17,6 @@ from __future__ import annotations
 import collections
 import concurrent.futures as cf
 import contextlib
-import hashlib
 import multiprocessing
 import os
 import signal
@@ -30,21 +29,22 @@ from typing import Any, Literal
 import numpy as np
 from tqdm import tqdm
 
-from sdmtool import footprint, runlock
 from sdmtool.atomic import signals_held
 from sdmtool.dataset import Dataset, load_dataset
 from sdmtool.dataset.store import MANIFEST
 from sdmtool.errors import RecipeError, ResultsError, SdmtoolError
-from sdmtool.failures import case_message, exception_record, keep_traceback
-from sdmtool.recipe import Case, Recipe
-from sdmtool.recipe_check import check_runs
-from sdmtool.results import (
+from sdmtool.recipe.check import check_runs
+from sdmtool.recipe.model import Case, Recipe
+from sdmtool.results.files import (
     finished_digest,
     package_versions,
     read_result,
+    result_digest,
     result_path,
     write_result,
 )
+from sdmtool.runs import footprint, runlock
+from sdmtool.runs.failures import case_message, exception_record, keep_traceback
 
 
 @dataclass(frozen=True)
@@ -99,11 +99,6 @@ def plan(recipe: Recipe, out_dir: Path) -> list[PlannedCase]:
         lines = [f"{line} (in case {', '.join(names)})" for line, names in problems.items()]
         raise RecipeError(f"{recipe.path}: {len(lines)} problem(s) with the datasets the recipe names\n  " + "\n  ".join(lines))
     return planned
-
-
-def result_digest(case: Case, dataset_sha: str | None) -> str:
-    """A result's hash: its resolved case and the content of the dataset it ran on."""
-    return hashlib.sha256(f"{case.digest()}:{dataset_sha}".encode()).hexdigest()
 
 
 _DATASETS: dict[str, tuple[Dataset, str]] = {}  # path -> (dataset, its content sha256)

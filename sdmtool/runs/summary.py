@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from sdmtool.memory_warnings import memory_warnings
-from sdmtool.results import finished_digest, load_results
+from sdmtool.results.files import finished_digest, load_results
+from sdmtool.results.memory_warnings import memory_warnings
 
 _COLUMNS = ("dist_closest", "dist_second", "inc_second_pct", "dist_mean_all", "inc_mean_pct", "errors", "radius", "vector_bits", "hard_locations", "frames_read_from_nearest")
 _DRIVE_COLUMNS = ("drives", "reached_goal", "success_rate", "errors", "mean_path_distance_cm", "collisions", "radius", "frames_read_from_nearest")

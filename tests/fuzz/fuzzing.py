@@ -90,7 +90,7 @@ class Worker:
 
 def arrays_of(path: str) -> None:
     """Runs in the worker: read a result file and its arrays as a report does."""
-    from sdmtool.results import CaseResult, read_result
+    from sdmtool.results.files import CaseResult, read_result
 
     CaseResult(read_result(Path(path)), Path(path)).arrays()
 

@@ -14,9 +14,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from test_runner import write_recipe
 
-from sdmtool import runner
 from sdmtool.memory import SDM
-from sdmtool.recipe import load_recipe
+from sdmtool.recipe.load import load_recipe
+from sdmtool.runs import runner
 
 
 def _memories(folder: Path) -> list[Path]:
