@@ -21,6 +21,7 @@ from sdmtool.experiments.metrics import (
     query_positions,
     summarise_distances,
 )
+from sdmtool.experiments.place_recognition import place_recognition
 from sdmtool.experiments.setup import (
     CaseMemory,
     pick_runs,
@@ -43,7 +44,7 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
     offsets = np.cumsum([0] + [len(v) for v in test_items])
     picked = query_positions(int(offsets[-1]), case.protocol.queries)
 
-    runs, arrays, per_query = [], {}, []
+    runs, arrays, per_query, reads = [], {}, [], []
     learnt = CaseMemory(case, codec, stored)
     for k, (t, items) in enumerate(zip(tests, test_items, strict=True)):
         memory, radius, noise = learnt.for_run(items)
@@ -56,7 +57,8 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
         fallbacks = int(fallback.sum())
         errors = prediction_errors(predicted)
         # Every frame's distances (for the export); the distance queries are some of its rows.
-        frame_distances = query_distances(memory.distances_many(items))
+        all_distances = memory.distances_many(items)
+        frame_distances = query_distances(all_distances)
         mine = picked[(picked >= offsets[k]) & (picked < offsets[k + 1])] - offsets[k]
         if mine.size:
             per_query.append(frame_distances[mine])
@@ -73,6 +75,8 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
                 "frames_read_from_nearest": fallbacks,  # nothing within the radius held data
             }
         )
+        if case.truth is not None:  # scored against the truth after every run is read
+            reads.append((predicted, all_distances, memory))
         arrays[f"predicted_index/{label}"] = predicted
         arrays[f"activated/{label}"] = activated
         arrays[f"fallback/{label}"] = fallback
@@ -112,6 +116,9 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
         "runs": runs,
         "not_in_memory": not_in_memory,
     }
+    if case.truth is not None:
+        metrics["localisation"], curves = place_recognition(case, dataset, learn, tests, codec, stored, test_items, reads)
+        arrays.update(curves)
     return metrics, arrays
 
 

@@ -34,9 +34,10 @@ from sdmtool.recipe.model import (
     ReportSpec,
     StartSet,
     TheorySpec,
+    TruthSpec,
 )
 
-_TOP_KEYS = {"name", "description", "dataset", "layout", "encoding", "memory", "protocol", "report", "sweep", "variant"}
+_TOP_KEYS = {"name", "description", "dataset", "layout", "encoding", "memory", "protocol", "report", "truth", "sweep", "variant"}
 
 
 def load_recipe(path: str | Path) -> Recipe:
@@ -69,7 +70,7 @@ def recipe_from_dict(raw: dict[str, Any], *, path: Path) -> Recipe:
     grid, grid_problems = _sweep_grid(raw.get("sweep", {}))
     problems += grid_problems
 
-    base = {k: v for k, v in raw.items() if k in {"dataset", "layout", "encoding", "memory", "protocol", "report"}}
+    base = {k: v for k, v in raw.items() if k in {"dataset", "layout", "encoding", "memory", "protocol", "report", "truth"}}
     cases: list[Case] = []
     seen: set[str] = set()
     case_problems: dict[str, list[str]] = {}  # problem -> the cases it appears in
@@ -146,6 +147,9 @@ def _checked_case(doc: dict[str, Any], base_dir: Path, outlines: Outlines) -> tu
                 problems += layout_problems
                 if case is not None:
                     case = case.model_copy(update={"layout": layout})
+            if case is not None and case.truth is not None and case.truth.source == "poses" and not outline.has_pose:
+                problems.append(f"truth.source: \"poses\" needs the dataset's pose field, which {dataset.path} has not: "
+                                "expected a dataset ingested with a pose topic, or truth.source \"alignment\", \"file\" or \"dataset\"")
     if case is not None and not problems and case.encoding is not None and case.layout is not None:
         problems += _codec_problems(case)
     return (None if problems else case), problems
@@ -301,6 +305,7 @@ _MODELS: dict[str, type[BaseModel]] = {
     "memory": MemorySpec,
     "protocol": ProtocolSpec,
     "report": ReportSpec,
+    "truth": TruthSpec,
 }
 
 

@@ -196,11 +196,31 @@ class ProtocolSpec(_Strict):
     world_seed: int = Field(0, ge=0, description="drive: seed of the simulated arena the dataset was recorded in (`sdmtool simulate navigation --seed`)")
     testbed: Literal["arena", "paper"] = Field("arena", description="drive: the simulated testbed the dataset was recorded in (`sdmtool simulate navigation --testbed`)")
     theory: TheorySpec = Field(default_factory=TheorySpec, description="theory-activation: the checks at scale")
+    sequence: list[int] = Field(default_factory=list, description="navigation replay with a [truth]: lengths k of the memory's own sequence read (e.g. [10, 30]): each frame's k nearest locations vote for the places they hold, and the votes of the last k frames are summed along velocities 0.8 to 1.2 (Kanerva's k-fold memory; docs/memory.md, \"The sequence read\")")
+    baselines: list[Literal["sad", "patch-sad", "seqslam-10", "seqslam-30", "code-nn"]] = Field(default_factory=list, description="navigation replay with a [truth]: the plain baselines scored on the same frames: nearest neighbour by SAD, by patch-normalised SAD, SeqSLAM (ds = 10, 30), and exact nearest neighbour on the memory's own codes")
+
+
+class TruthSpec(_Strict):
+    """Navigation ground truth: which learnt frames show the place of each test frame
+    (docs/memory.md, "Ground truth and baselines")."""
+
+    source: Literal["poses", "alignment", "file", "dataset"] = Field(description="poses: the learnt frames within `metres` and `degrees` of the test frame's pose (the dataset's pose field); alignment: test frame i is learnt frame i (traversals recorded at the same places); file: a place-recognition ground-truth file (.npy rows of (query, [references]), a boolean matrix, or a CSV `query,references`); dataset: the test run's own truth field (a benchmark ingest)")
+    metres: float = Field(0.2, gt=0, description="poses: largest distance between a test frame's pose and a true learnt frame's (m)")
+    degrees: float = Field(30.0, gt=0, le=180, description="poses: largest heading difference (degrees)")
+    file: str | None = Field(None, description="file: the ground-truth file, relative to the dataset folder (or absolute)")
+    frames: int = Field(0, ge=0, description="tolerance K: a match within K learnt frames of a true place counts as right (said in every table)")
+
+    @model_validator(mode="after")
+    def _file_needs(self) -> TruthSpec:
+        if (self.source == "file") != (self.file is not None):
+            raise ValueError("truth.file: expected a file exactly when truth.source = \"file\"")
+        return self
 
 
 class ReportSpec(_Strict):
     table: str = Field("table4", pattern=r"^[A-Za-z0-9_-]+$", description="file stem of the recipe's main table in the report (e.g. robustness)")
     plots: bool = Field(True, description="draw the figures (a report draws them when any of its recipes asks)")
+    paper: bool = Field(True, description="compare the cases with the paper's Table IV (its findings and the agreement figure); false for a recipe of your own route, whose report then shows its own figures only (`recipe new` writes false)")
     group_by: str | None = Field(None, description="a study: report the recipe's cases in groups by this case key (e.g. memory.spread), each with its own rows, findings and agreement, labelled '<recipe>, <key> <value>'")
 
 
@@ -215,9 +235,16 @@ class Case(_Strict):
     memory: MemorySpec = MemorySpec()
     protocol: ProtocolSpec
     report: ReportSpec = ReportSpec()
+    truth: TruthSpec | None = Field(None, description="navigation replay: the ground truth its reads are scored against")
 
     @model_validator(mode="after")
     def _protocol_needs(self) -> Case:
+        if any(k < 1 or k > 1000 for k in self.protocol.sequence):
+            raise ValueError(f"protocol.sequence: expected lengths from 1 to 1000 frames, got {self.protocol.sequence}")
+        if self.protocol.name != "navigation-replay" and (self.truth is not None or self.protocol.baselines or self.protocol.sequence):
+            raise ValueError(f"truth, protocol.baselines and protocol.sequence: only protocol \"navigation-replay\" scores places against a ground truth, got protocol {self.protocol.name!r}")
+        if (self.protocol.baselines or self.protocol.sequence) and self.truth is None:
+            raise ValueError("protocol.baselines and protocol.sequence are scored against a ground truth: expected a [truth] table")
         if self.protocol.name != "theory-activation":
             missing = [k for k in ("dataset", "layout", "encoding") if getattr(self, k) is None]
             if missing:
@@ -258,6 +285,13 @@ class Case(_Strict):
         canonical = self.canonical()
         canonical["memory"].pop("shards")  # sharding never changes a result: same case, same hash
         canonical["report"].pop("group_by")  # nor does how a report groups the cases
+        canonical["report"].pop("paper")  # or whether it sets them beside the paper
+        # Keys added since results were first hashed, at their defaults: the same case, the same hash.
+        if canonical["truth"] is None:
+            canonical.pop("truth")
+        for key in ("baselines", "sequence"):
+            if not canonical["protocol"][key]:
+                canonical["protocol"].pop(key)
         text = json.dumps(canonical, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 

@@ -55,6 +55,7 @@ def _write_report(results: list[CaseResult], family: list[CaseResult], ours: pd.
 
     from sdmtool.report.drive import write_drive_report
     from sdmtool.report.family import write_family_report, write_theory_report
+    from sdmtool.report.localisation import write_localisation_report
     from sdmtool.report.tables import (
         noisy_readings_table,
         not_in_memory_table,
@@ -82,6 +83,7 @@ def _write_report(results: list[CaseResult], family: list[CaseResult], ours: pd.
     plots = plots and any(r.record["case"].get("report", {}).get("plots", True) for r in results if not r.failed)
     if drives:
         written += write_drive_report(drives, out_dir, formats, plots=plots)
+    written += write_localisation_report(results, out_dir, formats, plots=plots)
     parts.update()
     if plots:
         from sdmtool.report.plots import write_figures, write_table1_figure

@@ -44,6 +44,7 @@ def results_table(results: list[CaseResult]) -> pd.DataFrame:
                 "mode": PAPER_MODE.get(encoding, encoding),
                 "copies": int(case["memory"]["copies"]),
                 "case": r.name,
+                "paper": bool(case.get("report", {}).get("paper", True)),
                 **{k: m[k] for k in METRICS},
                 "access_radius": _radius_text(m),
                 "radius_value": float(m["radius"]),
@@ -194,12 +195,21 @@ def write_tables(ours: pd.DataFrame, out_dir: Path, formats: list[str], extra: d
     the agreement figure, and any `extra` tables (stem -> frame), in each format; return the files."""
     from sdmtool.atomic import atomic_write_bytes
 
-    found = findings(ours)
-    comparison = comparison_table(ours, found)
-    cells = agreement_cells(comparison)
-    shown = comparison.drop(columns=["reads", "errors_per_run"], errors="ignore")
-    tables = [(stem, rows.drop(columns="table"), _render_table4) for stem, rows in shown.groupby("table", sort=True)]
-    tables += [("findings", (found, cells), _render_findings)]
+    # A recipe of the user's own route (report.paper = false) gets its own figures, never the
+    # paper's Table IV, findings or agreement, which describe another robot's route.
+    own = ours[~ours["paper"]].drop(columns=["paper", "reads", "errors_per_run"])
+    ours = ours[ours["paper"]].drop(columns="paper").reset_index(drop=True)
+    # Its table keeps a name of its own, never the paper's "table4".
+    tables = [("results" if stem == "table4" else stem, rows.drop(columns="table"), _render_plain)
+              for stem, rows in own.groupby("table", sort=True)]
+    cells = pd.DataFrame()
+    if not ours.empty:
+        found = findings(ours)
+        comparison = comparison_table(ours, found)
+        cells = agreement_cells(comparison)
+        shown = comparison.drop(columns=["reads", "errors_per_run"], errors="ignore")
+        tables += [(stem, rows.drop(columns="table"), _render_table4) for stem, rows in shown.groupby("table", sort=True)]
+        tables += [("findings", (found, cells), _render_findings)]
     tables += [(stem, frame, _render_plain) for stem, frame in (extra or {}).items() if not frame.empty]
     written = []
     for fmt in formats:

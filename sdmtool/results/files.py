@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sdmtool.atomic import cannot_write, atomic_open, write_together
+from sdmtool.atomic import cannot_write, write_together
 from sdmtool.errors import ResultsError
 
 if TYPE_CHECKING:
