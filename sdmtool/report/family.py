@@ -55,6 +55,13 @@ def _words_per_read(design: str, locations: float, address_bits: int) -> int:
     return int(round(locations)) * math.ceil(address_bits / 64) * (1 if design == "hamming" else 2)
 
 
+def activated_per_read(runs: list[dict], reads: str) -> float:
+    """Locations activated per read over every read of a case's test runs: each run's mean
+    weighted by its reads (`reads`: "frames" of a replay, "steps" of a closed loop), so a run twice
+    as long counts twice (a plain mean over runs would not)."""
+    return sum(run["mean_activated"] * run[reads] for run in runs) / max(1, sum(run[reads] for run in runs))
+
+
 def family_table(results: list[CaseResult]) -> pd.DataFrame:
     """One row per family case: Table IV's columns, the loop or replay outcome, locations used,
     activation counts and the address words one read compares."""
@@ -71,10 +78,12 @@ def family_table(results: list[CaseResult]) -> pd.DataFrame:
         runs = m.get("runs", [])
         steps = trajectory = None
         if m["domain"] == "navigation":
-            activated = sum(run["mean_activated"] * run["frames"] for run in runs) / max(1, sum(run["frames"] for run in runs))
+            activated = activated_per_read(runs, "frames")
             outcome = f"{m['errors']:.2f} step backs per run"
         else:
-            activated = m.get("mean_activated")
+            # the loops' own counts where the result has them (m["mean_activated"] is their plain mean)
+            has_counts = runs and all("mean_activated" in run for run in runs)
+            activated = activated_per_read(runs, "steps") if has_counts else m.get("mean_activated")
             steps = sum(run["steps"] for run in runs) / max(1, len(runs))
             trajectory = int(m["items_learnt"] - 1)
             finished = sum(run["finished"] for run in runs)
@@ -175,7 +184,12 @@ def write_family_report(results: list[CaseResult], out_dir: Path, formats: list[
              "location per mask); own copies: each datum gets its own `copies` locations (the paper's "
              "Table IV); shared: Ratitch and Precup's rule, an existing location within the reading "
              "radius holds it. Navigation errors are step backs per test "
-             "run; manipulation errors are step backs of the closed loop. Time per read is not "
+             "run; manipulation errors are step backs of the closed loop. Activated per read "
+             "(mean_activated): the locations a read activates, over every read of the case's test "
+             "runs (each run weighted by its frames, or its closed-loop steps: a longer run counts "
+             "for more). A manipulation outcome \"reached the end\" only when every test run's closed "
+             "loop reached the trajectory's last item; one loop that stopped short makes it \"did not "
+             "reach\" (the extra starts are counted beside it). Time per read is not "
              "here (it differs run to run): `python -m benchmarks family`.\n\n" + family_headline(table))
     return _write(table, "family", out_dir, formats, intro)
 
