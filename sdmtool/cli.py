@@ -239,15 +239,15 @@ def info(paths: tuple[str, ...], typestore: str | None, scan: bool) -> None:
             click.echo(f"  {s.name:<{width}}  {s.msgtype:<{types}}  {s.count:>7} {s.rate_hz:>8.2f} {s.duration_s:>10.3f}  {details.get(s.name, '')}".rstrip())
 
 
-@main.command(short_help="Recordings into a dataset folder, one run each.")
+@main.command(short_help="Recordings or frame folders into a dataset folder, one run each.")
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=str))
 @click.option("--kind", required=True, type=click.Choice(["navigation", "manipulation"]))
 @click.option("--out", required=True, type=click.Path(path_type=str), help="Dataset folder to create, e.g. datasets/NAME.")
-@click.option("--label", "labels", multiple=True, help="Sequence label, once per PATH in order (default: file name).")
+@click.option("--label", "labels", multiple=True, help="Sequence label, once per run in order (a benchmark folder is two runs; default: file or folder name).")
 @click.option("--image-topic", default=None, help="navigation: the Image or CompressedImage topic (default: the only one; needed when there are several).")
 @click.option("--joint-topic", default=None, help="manipulation: the JointState topic (default: the only one; needed when there are several).")
 @click.option("--joints", default=None, help="Joint names (1 to 32), comma-separated, in the order to store (default: every joint, in message order).")
-@click.option("--pose-topic", default=None, help="PoseStamped or Odometry topic; 'none' to skip it (manipulation: joints only).")
+@click.option("--pose-topic", default=None, help="PoseStamped or Odometry topic; 'none' to skip it (manipulation: joints only; a folder of frames: its CSV's pose columns).")
 @click.option("--motion-topic", default=None, help="Twist, TwistStamped or Odometry topic ('none' to skip).")
 @click.option("--size", default="80x64", show_default=True, help="Navigation frame size WIDTHxHEIGHT.")
 @click.option("--no-equalise", is_flag=True, help="Skip histogram equalisation of navigation frames.")
@@ -256,7 +256,13 @@ def info(paths: tuple[str, ...], typestore: str | None, scan: bool) -> None:
 @click.option("--typestore", default=None, help="Typestore for recordings without type definitions.")
 @click.option("--force", is_flag=True, help="Replace an existing output dataset.")
 def ingest(paths, kind, out, labels, image_topic, joint_topic, joints, pose_topic, motion_topic, size, no_equalise, rate, tolerance, typestore, force) -> None:
-    """Read recordings (one sequence each, first = learning run) into a dataset folder."""
+    """Read recordings (one sequence each, first = learning run) into a dataset folder.
+
+    A PATH may also be a folder of image files (navigation: one run, frames in natural order,
+    times and poses from a times.csv / timestamps.csv / poses.csv beside them, else a nominal 10 Hz
+    clock), or, as the only PATH, a benchmark folder: reference/ (learning run), query/ and a
+    ground-truth file (gt.npy or gt.csv), stored as the query run's field `truth`.
+    """
     from sdmtool.dataset import ingest as ingest_recordings
     from sdmtool.dataset.preprocess import parse_size
     from sdmtool.errors import UsageError

@@ -1,6 +1,7 @@
 """Recordings -> Dataset: pick topics, decode, sort, pair by nearest stamp, preprocess, resample.
 
-Each input recording becomes one sequence. Everything is read and checked before anything is
+Each input recording becomes one sequence; so does a folder of frames (sdmtool/dataset/folders.py),
+and a benchmark folder becomes two (reference, then query, with the `truth` field: truth.py). Everything is read and checked before anything is
 written, so a bad input leaves nothing on disk. Notes ("matched N of M ...") and warnings (counts
 of sorted or dropped messages) go to `notify` as they happen and into the manifest.
 """
@@ -19,6 +20,8 @@ import numpy as np
 
 from sdmtool import __version__
 from sdmtool.atomic import clear_stale
+from sdmtool.dataset.folders import read_frame_folder
+from sdmtool.dataset.frame_report import frames_report
 from sdmtool.dataset.model import KINDS, MAX_JOINTS, Dataset, Sequence
 from sdmtool.dataset.preprocess import (
     Preprocessing,
@@ -27,8 +30,10 @@ from sdmtool.dataset.preprocess import (
     preprocess_frames,
 )
 from sdmtool.dataset.store import check_output_free, save_dataset
+from sdmtool.dataset.truth import Truth, read_truth
 from sdmtool.errors import RecordingError, UsageError
 from sdmtool.sources import convert
+from sdmtool.sources.frames import Benchmark, describe_folder, find_benchmark, frame_files
 from sdmtool.sources.read import Recording, source_sha256
 
 # Which message types can fill which role.
@@ -160,9 +165,10 @@ class _Collector:
         return Stream(self.topic, self.msgtype, log, stamp, self.has_header, values)
 
 
-def _image_converter(rec: Recording, topic: str, msgtype: str, params: Preprocessing):
+def _image_converter(rec: Recording, topic: str, msgtype: str, params: Preprocessing, first: list[tuple[int, int]] | None = None):
+    """One frame -> preprocessed row; `first` (when given) receives the topic's frame size (h, w)."""
     to_grey = convert.GREY_IMAGE[msgtype]
-    first: list[tuple[int, int]] = []
+    first = [] if first is None else first
 
     def one(msg) -> np.ndarray:
         grey = to_grey(msg)
@@ -500,11 +506,12 @@ def _read_streams(rec: Recording, opts: IngestOptions, notes: _Notes, workers: E
         _check_pose_like_first(rec, roles.get("pose"), opts.first_pose)
     types = rec.topic_types()
     chosen_joints: list[list[str]] = []
+    image_size: list[tuple[int, int]] = []  # the camera's own frame size (h, w), for the frames report
     collectors: dict[str, _Collector] = {}
     for role, topic in roles.items():
         msgtype = types[topic]
         converters = {
-            "image": lambda t=topic, m=msgtype: _image_converter(rec, t, m, opts.preprocessing),
+            "image": lambda t=topic, m=msgtype: _image_converter(rec, t, m, opts.preprocessing, image_size),
             "joints": lambda t=topic: _joint_converter(rec, t, list(opts.joints) if opts.joints else None, chosen_joints),
             "pose": lambda m=msgtype: lambda msg: convert.pose6(msg, m),
             "motion": lambda m=msgtype: lambda msg: np.uint8(convert.motion_code(msg, m)),
@@ -538,10 +545,14 @@ def _read_streams(rec: Recording, opts: IngestOptions, notes: _Notes, workers: E
             if isinstance(c, _BatchedCollector):
                 c.cancel()
         raise
+    if isinstance(collectors.get("image"), _BatchedCollector):
+        image_size = collectors["image"].first
     info = {
         "topics": {role: {"name": s.topic, "type": s.msgtype, "count": len(s)} for role, s in streams.items()},
         "joint_names": chosen_joints[0] if chosen_joints else None,
     }
+    if image_size:
+        info["frame_size"] = (image_size[0][1], image_size[0][0])  # (width, height); popped by ingest_recording
     return streams, info
 
 
@@ -608,10 +619,21 @@ def ingest_recording(
         streams, info = _read_streams(rec, opts, notes, workers)
         typestore = None if rec.has_type_definitions else rec.typestore_name
     where = str(path)
+    frames = {}
+    if "frame_size" in info:
+        line, facts = frames_report(where, info.pop("frame_size"), opts.preprocessing)
+        notes.note(line)
+        frames = {"frame_preprocessing": facts}
     streams = {role: sort_and_dedupe(s, where, notes) for role, s in streams.items()}
     tol = int(round(opts.tolerance_s * 1e9))
     build = _navigation_fields if opts.kind == "navigation" else _manipulation_fields
     fields, extra = build(streams, where, tol, notes)
+    entry = {"label": label, "source": str(path), "typestore": typestore, **info, **extra, **frames}
+    return Sequence(label, _finish(fields, where, seq_id, opts, notes)), entry
+
+
+def _finish(fields: dict[str, np.ndarray], where: str, seq_id: int, opts: IngestOptions, notes: _Notes) -> dict[str, np.ndarray]:
+    """The steps every run shares, recording or folder: resampling, then seq_id and i."""
     if opts.rate_hz:
         sel = resample_index(fields["stamp_ns"], opts.rate_hz)
         notes.note(f"{where}: resampled to {opts.rate_hz:g} Hz (nearest frame to each tick): kept {len(sel)} of {len(fields['stamp_ns'])} frames")
@@ -619,8 +641,19 @@ def ingest_recording(
     n = len(fields["stamp_ns"])
     fields["seq_id"] = np.full(n, seq_id, np.int32)
     fields["i"] = np.arange(n, dtype=np.int32)
-    entry = {"label": label, "source": str(path), "typestore": typestore, **info, **extra}
-    return Sequence(label, fields), entry
+    return fields
+
+
+def ingest_frame_folder(
+    folder: Path, label: str, seq_id: int, opts: IngestOptions, notes: _Notes, workers: Executor | None = None
+) -> tuple[Sequence, dict]:
+    """A folder of frames -> one navigation Sequence plus its manifest entry (sdmtool/dataset/folders.py)."""
+    use_pose = (opts.pose_topic or "").lower() != NONE_TOPIC
+    fields, facts, source = read_frame_folder(folder, opts.preprocessing, workers, notes.note, use_pose=use_pose)
+    line, frames = frames_report(str(folder), source, opts.preprocessing)
+    notes.note(line)
+    entry = {"label": label, "source": str(folder), **facts, "frame_preprocessing": frames}
+    return Sequence(label, _finish(fields, str(folder), seq_id, opts, notes)), entry
 
 
 def _check_joint_option(joints: Seq[str]) -> None:
@@ -641,10 +674,10 @@ def _arm_preprocessing(pose: bool) -> dict[str, str]:
     return steps
 
 
-def _labels(paths: Seq[Path], labels: Seq[str] | None) -> list[str]:
+def _labels(paths: Seq[Path], labels: Seq[str] | None, what: str = "recording(s)") -> list[str]:
     if labels:
         if len(labels) != len(paths):
-            raise UsageError(f"--label given {len(labels)} time(s) for {len(paths)} recording(s); expected one per recording")
+            raise UsageError(f"--label given {len(labels)} time(s) for {len(paths)} {what}; expected one per run")
         if len(set(labels)) != len(labels):
             raise UsageError(f"--label values {', '.join(labels)} repeat; expected unique labels")
         return list(labels)
@@ -699,7 +732,11 @@ def ingest(
         rate_hz=rate_hz, typestore=typestore, tolerance_s=tolerance_s,
     )
     notes = _Notes(notify or (lambda _text: None))
-    names = _labels(paths, labels)
+    runs, bench = _runs(paths, kind)
+    if bench is not None and rate_hz is not None:
+        raise UsageError(f"--rate does not apply to the benchmark {bench.root}: it would drop frames that {bench.truth.name} indexes; expected no --rate")
+    truth = _read_benchmark_truth(bench, notes) if bench is not None else None  # before any decoding
+    names = _labels([r.path for r in runs], labels, "run(s) (a benchmark folder is two: reference, query)" if bench else "recording(s)")
     sequences, entries = [], []
     # The sha256 of the sources costs as much as their decoding, and so does preprocessing the
     # frames; hashlib and OpenCV drop the GIL, so worker threads do both beside the decoding (one
@@ -708,10 +745,17 @@ def ingest(
     with opencv_single_threaded(), ThreadPoolExecutor(max_workers=WORKERS, thread_name_prefix="sdmtool-ingest") as workers:
         pending = []
         try:
-            for seq_id, (path, label) in enumerate(zip(paths, names, strict=True)):
-                Recording(path, typestore=typestore)  # checks the path before its hash starts
-                pending.append(workers.submit(source_sha256, path))
-                seq, entry = ingest_recording(path, label, seq_id, opts, notes, workers)
+            for seq_id, (run, label) in enumerate(zip(runs, names, strict=True)):
+                path = run.path
+                if run.frames:
+                    pending.append(workers.submit(source_sha256, path))
+                    seq, entry = ingest_frame_folder(path, label, seq_id, opts, notes, workers)
+                else:
+                    Recording(path, typestore=typestore)  # checks the path before its hash starts
+                    pending.append(workers.submit(source_sha256, path))
+                    seq, entry = ingest_recording(path, label, seq_id, opts, notes, workers)
+                if run.role:
+                    entry["role"] = run.role
                 sequences.append(seq)
                 entries.append(entry)
                 if kind == "manipulation" and seq_id == 0:
@@ -721,15 +765,20 @@ def ingest(
                     if not first_pose:
                         why = "--pose-topic none" if (pose_topic or "").lower() == NONE_TOPIC else f"no pose topic in {path}"
                         notes.note(f"dataset has joints only ({why}): items hold {len(opts.joints)} joints, seq_id and i")
+            if bench is not None:
+                pending.append(workers.submit(source_sha256, bench.truth))
             digests = [f.result() for f in pending]
         except BaseException:
             for f in pending:
                 f.cancel()
             raise
+    source_paths = [r.path for r in runs] + ([bench.truth] if bench is not None else [])
     sources = [
         {"path": str(p), "sha256": digest, "bytes": sum(f.stat().st_size for f in ([p] if p.is_file() else p.rglob("*")) if f.is_file())}
-        for p, digest in zip(paths, digests, strict=True)
+        for p, digest in zip(source_paths, digests, strict=True)
     ]
+    if bench is not None and truth is not None:
+        _attach_truth(bench, truth, sequences, entries)
     manifest = {
         "created_by": f"sdmtool {__version__}",
         "sources": sources,
@@ -745,3 +794,67 @@ def ingest(
     if out is not None:
         save_dataset(dataset, out, force=force)
     return dataset
+
+
+# ---- folders of frames and the benchmark layout ----
+
+
+@dataclass(frozen=True)
+class _Run:
+    """One input run: a recording, or a folder of frames (`role` names its part of a benchmark)."""
+
+    path: Path
+    frames: bool
+    role: str | None = None
+
+
+def _runs(paths: list[Path], kind: str) -> tuple[list[_Run], Benchmark | None]:
+    """What each PATH is: a recording, a folder of frames, or (alone) a benchmark folder of two runs."""
+    runs: list[_Run] = []
+    bench = None
+    for path in paths:
+        if not path.is_dir() or (path / "metadata.yaml").is_file():
+            runs.append(_Run(path, False))  # Recording() says what is wrong with it, if anything
+            continue
+        found = find_benchmark(path)
+        if found is not None:
+            if len(paths) != 1:
+                raise UsageError(
+                    f"{path}: a benchmark folder is a whole dataset (its reference run, then its query run); expected it as the only PATH"
+                )
+            bench = found
+            runs += [_Run(found.reference, True, "reference"), _Run(found.query, True, "query")]
+        elif frame_files(path):
+            runs.append(_Run(path, True))
+        else:
+            raise RecordingError(describe_folder(path))
+    if kind != "navigation":
+        for run in runs:
+            if run.frames:
+                raise UsageError(f"{run.path}: a folder of frames is a navigation run; expected --kind navigation")
+    return runs, bench
+
+
+def _read_benchmark_truth(bench: Benchmark, notes: _Notes) -> Truth:
+    n_ref, n_query = len(frame_files(bench.reference)), len(frame_files(bench.query))
+    truth = read_truth(bench.truth, n_query, n_ref, bench.query, bench.reference)
+    notes.note(
+        f"{bench.root}: benchmark: reference {bench.reference.name}/ ({n_ref} frames), query {bench.query.name}/ "
+        f"({n_query} frames), truth {bench.truth.name} ({truth.layout}: {truth.queries_with_truth} of {n_query} queries "
+        f"with a true place, up to {truth.rows.shape[1]} each)"
+    )
+    return truth
+
+
+def _attach_truth(bench: Benchmark, truth: Truth, sequences: list[Sequence], entries: list[dict]) -> None:
+    """The truth rows become the query run's field `truth`; its manifest entry says what they index."""
+    reference, query = sequences[0], sequences[1]
+    query.fields["truth"] = truth.rows
+    entries[1]["truth"] = {
+        "reference": reference.label,
+        "file": str(bench.truth),
+        "layout": truth.layout,
+        "field": "truth: (n_query, M) int64, the reference frame indices of each query frame, sorted, padded with -1",
+        "queries_with_truth": truth.queries_with_truth,
+        "max_references": int(truth.rows.shape[1]),
+    }
