@@ -40,9 +40,10 @@ STRICT_ENV = "SDMTOOL_STRICT_RECORDINGS"
 SIMD_KNOBS = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", "OPENCV_CPU_DISABLE")
 REGENERATE = (
     "import sys; from pathlib import Path; "
-    "from sdmtool.sim.recordings import simulate_manipulation, simulate_navigation; "
+    "from sdmtool.sim.recordings import simulate_manipulation, simulate_navigation, simulate_traversals; "
     "out = Path(sys.argv[1]); simulate_navigation(out / 'navigation', 0); "
     "simulate_navigation(out / 'navigation_paper', 0, testbed='paper'); "
+    "simulate_traversals(out / 'conditions', 0, condition='other'); "
     "simulate_manipulation(out / 'manipulation', 0); simulate_manipulation(out / 'panda', 0, arm='panda')"
 )
 
@@ -174,7 +175,8 @@ def test_shipped_recordings_regenerate_byte_identically(regenerated):
             f"regenerated files ({run}) differ from the shipped ones: {differing}, with the encoder "
             "versions they were written with: the simulator's output changed; regenerate the shipped "
             "files (datasets/README.md)")
-        for name in ("navigation/contact_learn.png", "navigation/contact_robust5.png", "navigation_paper/contact_learn.png"):
+        for name in ("navigation/contact_learn.png", "navigation/contact_robust5.png", "navigation_paper/contact_learn.png",
+                     "conditions/arena_learn.png", "conditions/arena_other.png"):
             decode = lambda data: cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)  # noqa: E731
             assert np.array_equal(decode(fresh[name]), decode(shipped[name])), (run, name)
 

@@ -12,7 +12,7 @@ of the textures, so every run of one recording set sees the same world.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -104,11 +104,14 @@ class Arena:
     room: Texture
     ceiling: Texture
     extra_boxes: tuple[Box, ...] = field(default=())
+    # The sheet's size (m) and the floor image's texel (m): the testbed's by default; a larger
+    # hall (`long_route.py`) uses a coarser texel so its floor image stays a few tens of MB.
+    size: tuple[float, float] = (ARENA_X, ARENA_Y)
+    texel: float = FLOOR_TEXEL
 
     def with_boxes(self, *boxes: Box) -> Arena:
         """The same arena with extra objects (an occluder placed for one run)."""
-        return Arena(self.floor, self.panels, self.boxes, self.cylinders, self.room,
-                     self.ceiling, self.extra_boxes + tuple(boxes))
+        return replace(self, extra_boxes=self.extra_boxes + tuple(boxes))
 
     @property
     def all_boxes(self) -> tuple[Box, ...]:
@@ -222,7 +225,8 @@ def make_arena(seed: int, lines: list[np.ndarray], *, objects: bool = True, unev
 def clearance(arena: Arena, points: np.ndarray) -> float:
     """Smallest distance (m) from any of `points` (n, 2) to a wall or an object's footprint."""
     pts = np.asarray(points, dtype=np.float64)
-    walls = np.min(np.stack([pts[:, 0], ARENA_X - pts[:, 0], pts[:, 1], ARENA_Y - pts[:, 1]]))
+    size_x, size_y = arena.size
+    walls = np.min(np.stack([pts[:, 0], size_x - pts[:, 0], pts[:, 1], size_y - pts[:, 1]]))
     best = float(walls)
     for box in arena.all_boxes:
         c, s = libm.cos(box.yaw), libm.sin(box.yaw)

@@ -2,9 +2,10 @@
 
 Each pixel casts one ray from the camera centre; the nearest hit among the floor, the arena walls,
 the boxes, the cylinders and the room beyond gives its colour (texture x Lambertian shading under
-one fixed light, plus soft contact shadows on the paper). All of it is vectorised numpy over the
-pixels, so a 320x256 view takes a few tens of milliseconds. Moving the robot therefore gives real
-parallax and perspective, not a shifted crop of one picture.
+one light, the shipped recordings' unless `render` is given another `Light`, plus soft contact
+shadows on the paper). All of it is vectorised numpy over the pixels, so a 320x256 view takes a
+few tens of milliseconds. Moving the robot therefore gives real parallax and perspective, not a
+shifted crop of one picture.
 
 Frames: the robot pose is (x, y, yaw) on the floor; the camera sits `forward_offset` ahead of the
 robot centre at `mount_height`, looks along the robot's heading, pitched down by `pitch_deg`.
@@ -13,16 +14,14 @@ Image rows run top to bottom, columns left to right (as a ROS image).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 
 from sdmtool.sim import scalar_math as libm
 from sdmtool.sim.arena import (
-    ARENA_X,
-    ARENA_Y,
-    FLOOR_TEXEL,
     ROOM_HEIGHT,
     ROOM_MARGIN,
     WALL_HEIGHT,
@@ -35,8 +34,24 @@ _LIGHT = np.array([-0.45, -0.30, 0.84]) / np.linalg.norm([-0.45, -0.30, 0.84])
 _AMBIENT = 0.62
 
 
-def _shade(normals_dot_light: np.ndarray | float) -> np.ndarray | float:
-    return _AMBIENT + (1.0 - _AMBIENT) * np.maximum(normals_dot_light, 0.0)
+@dataclass(frozen=True)
+class Light:
+    """The scene's one light: unit direction towards it, the ambient share, and optionally a
+    `modulation`: the factor (n,) on the radiance at world points (n, 3) where rays hit the arena
+    (light falling off across the sheet, dappled shadows; `conditions.py`). The room beyond the
+    walls is background and keeps its radiance."""
+
+    direction: np.ndarray = field(default_factory=lambda: _LIGHT)
+    ambient: float = _AMBIENT
+    modulation: Callable[[np.ndarray], np.ndarray] | None = None
+
+
+# The shipped recordings' light: render() without `light` computes with exactly these numbers.
+DEFAULT_LIGHT = Light()
+
+
+def _shade(normals_dot_light: np.ndarray | float, ambient: float = _AMBIENT) -> np.ndarray | float:
+    return ambient + (1.0 - ambient) * np.maximum(normals_dot_light, 0.0)
 
 
 @dataclass(frozen=True)
@@ -111,7 +126,7 @@ def _room(hits: _Hits, arena: Arena, o: np.ndarray, d_all: np.ndarray) -> None:
         return
     d = d_all[missed]
     lo = np.array([-ROOM_MARGIN, -ROOM_MARGIN, 0.0])
-    hi = np.array([ARENA_X + ROOM_MARGIN, ARENA_Y + ROOM_MARGIN, ROOM_HEIGHT])
+    hi = np.array([arena.size[0] + ROOM_MARGIN, arena.size[1] + ROOM_MARGIN, ROOM_HEIGHT])
     t_axes = np.maximum(_safe_div(lo - o, d), _safe_div(hi - o, d))  # exit distance per axis
     t_axes = np.where(np.isfinite(t_axes), t_axes, np.inf)
     axis = np.argmin(t_axes, axis=1)
@@ -126,11 +141,12 @@ def _room(hits: _Hits, arena: Arena, o: np.ndarray, d_all: np.ndarray) -> None:
     hits.rgb[missed] = rgb * 0.8
 
 
-def _walls(hits: _Hits, arena: Arena, o: np.ndarray, d: np.ndarray) -> None:
+def _walls(hits: _Hits, arena: Arena, o: np.ndarray, d: np.ndarray, light: Light) -> None:
     """The four arena walls, seen from inside."""
+    size_x, size_y = arena.size
     # The wall each ray heads for on each axis, one division per ray (the same quotients).
-    tx = _safe_div(np.where(d[:, 0] > 0, ARENA_X - o[0], -o[0]), d[:, 0])
-    ty = _safe_div(np.where(d[:, 1] > 0, ARENA_Y - o[1], -o[1]), d[:, 1])
+    tx = _safe_div(np.where(d[:, 0] > 0, size_x - o[0], -o[0]), d[:, 0])
+    ty = _safe_div(np.where(d[:, 1] > 0, size_y - o[1], -o[1]), d[:, 1])
     t = np.minimum(tx, ty)
     z = o[2] + d[:, 2] * t
     mask = hits.closer(t, (z >= 0) & (z <= WALL_HEIGHT))
@@ -140,8 +156,8 @@ def _walls(hits: _Hits, arena: Arena, o: np.ndarray, d: np.ndarray) -> None:
     p = o + dm * t[:, None]
     on_x = tx[mask] <= ty[mask]
     wall = np.where(on_x, np.where(dm[:, 0] > 0, 1, 3), np.where(dm[:, 1] > 0, 2, 0))
-    along = np.select([wall == 0, wall == 1, wall == 2], [p[:, 0], p[:, 1], ARENA_X - p[:, 0]],
-                      ARENA_Y - p[:, 1])  # counter-clockwise coordinate along each wall
+    along = np.select([wall == 0, wall == 1, wall == 2], [p[:, 0], p[:, 1], size_x - p[:, 0]],
+                      size_y - p[:, 1])  # counter-clockwise coordinate along each wall
     normals = np.array([[0, 1, 0], [-1, 0, 0], [0, -1, 0], [1, 0, 0]], dtype=float)
     rgb = np.empty((len(t), 3))
     for w in range(4):
@@ -154,7 +170,7 @@ def _walls(hits: _Hits, arena: Arena, o: np.ndarray, d: np.ndarray) -> None:
         for k, panel in enumerate(panels):
             m = np.flatnonzero(which == k)
             part[m] = panel.texture.sample(along_w[m] - panel.start, z_w[m])
-        rgb[sel] = part * _shade(normals[w] @ _LIGHT)
+        rgb[sel] = part * _shade(normals[w] @ light.direction, light.ambient)
     # A darker skirting strip where the walls meet the paper, as card walls have.
     rgb[z < 0.012] *= 0.55
     hits.set(mask, t, rgb)
@@ -184,7 +200,7 @@ def _candidates(o: np.ndarray, plane: _FloorPlane, centre: tuple[float, float], 
     return np.flatnonzero(near)
 
 
-def _box(hits: _Hits, box: Box, o: np.ndarray, d: np.ndarray, plane: _FloorPlane) -> None:
+def _box(hits: _Hits, box: Box, o: np.ndarray, d: np.ndarray, plane: _FloorPlane, light: Light) -> None:
     idx = _candidates(o, plane, box.centre, float(np.hypot(*box.half)))
     if idx.size == 0:
         return
@@ -213,12 +229,12 @@ def _box(hits: _Hits, box: Box, o: np.ndarray, d: np.ndarray, plane: _FloorPlane
     normal = normal_local @ to_local  # back to world (to_local is orthonormal)
     u = np.where(axis == 0, p[:, 1] + box.half[1], p[:, 0] + box.half[0])
     v = np.where(axis == 2, p[:, 1] + box.half[1], p[:, 2])
-    rgb = box.texture.sample(u, v) * _shade(normal @ _LIGHT)[:, None]
+    rgb = box.texture.sample(u, v) * _shade(normal @ light.direction, light.ambient)[:, None]
     hits.t[idx[ok]] = t
     hits.rgb[idx[ok]] = rgb
 
 
-def _cylinder(hits: _Hits, cyl: Cylinder, o: np.ndarray, d: np.ndarray, plane: _FloorPlane) -> None:
+def _cylinder(hits: _Hits, cyl: Cylinder, o: np.ndarray, d: np.ndarray, plane: _FloorPlane, light: Light) -> None:
     idx = _candidates(o, plane, cyl.centre, cyl.radius)
     if idx.size == 0:
         return
@@ -239,7 +255,7 @@ def _cylinder(hits: _Hits, cyl: Cylinder, o: np.ndarray, d: np.ndarray, plane: _
     p = o + dd[ok] * t[:, None]
     n_xy = (p[:, :2] - np.asarray(cyl.centre)) / cyl.radius
     angle = libm.arctan2(n_xy[:, 1], n_xy[:, 0]) + np.pi
-    rgb = cyl.texture.sample(angle * cyl.radius, p[:, 2]) * _shade(n_xy @ _LIGHT[:2])[:, None]
+    rgb = cyl.texture.sample(angle * cyl.radius, p[:, 2]) * _shade(n_xy @ light.direction[:2], light.ambient)[:, None]
     hits.t[idx[ok]] = t
     hits.rgb[idx[ok]] = rgb
 
@@ -247,7 +263,7 @@ def _cylinder(hits: _Hits, cyl: Cylinder, o: np.ndarray, d: np.ndarray, plane: _
 def _contact_shadow(arena: Arena, xy: np.ndarray) -> np.ndarray:
     """Darkening of the paper close to walls and objects (soft ambient occlusion)."""
     x, y = xy[:, 0], xy[:, 1]
-    wall_d = np.minimum.reduce([x, ARENA_X - x, y, ARENA_Y - y])
+    wall_d = np.minimum.reduce([x, arena.size[0] - x, y, arena.size[1] - y])
     factor = 1 - 0.22 * libm.exp(-wall_d / 0.05)
     for box in arena.all_boxes:
         reach = float(np.hypot(*box.half)) + 0.15  # the shadow is negligible beyond this
@@ -265,18 +281,18 @@ def _contact_shadow(arena: Arena, xy: np.ndarray) -> np.ndarray:
     return factor
 
 
-def _floor(hits: _Hits, arena: Arena, o: np.ndarray, d: np.ndarray) -> None:
+def _floor(hits: _Hits, arena: Arena, o: np.ndarray, d: np.ndarray, light: Light) -> None:
     t = _safe_div(-o[2], d[:, 2])
     p = o[:2] + d[:, :2] * np.where(np.isfinite(t), t, 0.0)[:, None]
-    inside = (p[:, 0] >= 0) & (p[:, 0] < ARENA_X) & (p[:, 1] >= 0) & (p[:, 1] < ARENA_Y)
+    inside = (p[:, 0] >= 0) & (p[:, 0] < arena.size[0]) & (p[:, 1] >= 0) & (p[:, 1] < arena.size[1])
     mask = hits.closer(t, (d[:, 2] < 0) & inside)
     if not mask.any():
         return
     xy = p[mask]
     ny, nx, _ = arena.floor.shape
     # Bilinear texture lookup: nearest-texel steps would show on the lines close to the camera.
-    fx = np.clip(xy[:, 0] / FLOOR_TEXEL - 0.5, 0, nx - 1.001)
-    fy = np.clip(xy[:, 1] / FLOOR_TEXEL - 0.5, 0, ny - 1.001)
+    fx = np.clip(xy[:, 0] / arena.texel - 0.5, 0, nx - 1.001)
+    fy = np.clip(xy[:, 1] / arena.texel - 0.5, 0, ny - 1.001)
     ix, iy = fx.astype(np.int64), fy.astype(np.int64)
     wx, wy = (fx - ix)[:, None], (fy - iy)[:, None]
     # The four texels by flat index: the same values as floor[iy, ix] and friends, 6x faster.
@@ -284,20 +300,35 @@ def _floor(hits: _Hits, arena: Arena, o: np.ndarray, d: np.ndarray) -> None:
     k = iy * nx + ix
     tex = ((texels.take(k, axis=0) * (1 - wx) + texels.take(k + 1, axis=0) * wx) * (1 - wy)
            + (texels.take(k + nx, axis=0) * (1 - wx) + texels.take(k + nx + 1, axis=0) * wx) * wy)
-    rgb = tex * (_shade(_LIGHT[2]) * _contact_shadow(arena, xy))[:, None]
+    rgb = tex * (_shade(light.direction[2], light.ambient) * _contact_shadow(arena, xy))[:, None]
     hits.set(mask, t[mask], rgb)
 
 
-def render(arena: Arena, camera: Camera, x: float, y: float, yaw: float) -> np.ndarray:
-    """The noiseless view from robot pose (x, y, yaw): (H, W, 3) float32 radiance in [0, 1]."""
+def _modulate(hits: _Hits, o: np.ndarray, d: np.ndarray, modulation: Callable[[np.ndarray], np.ndarray]) -> None:
+    """Scale what the rays hit inside the arena by the light's factor at the hit points; the room
+    beyond (t = inf) is left as it is."""
+    hit = np.flatnonzero(np.isfinite(hits.t))
+    points = o + d[hit] * hits.t[hit, None]
+    hits.rgb[hit] *= np.asarray(modulation(points), dtype=np.float64)[:, None]
+
+
+def render(arena: Arena, camera: Camera, x: float, y: float, yaw: float,
+           light: Light | None = None) -> np.ndarray:
+    """The noiseless view from robot pose (x, y, yaw): (H, W, 3) float32 radiance in [0, 1].
+
+    `light`: another light than the shipped recordings' (`DEFAULT_LIGHT`, the same numbers).
+    """
+    light = DEFAULT_LIGHT if light is None else light
     o, d = camera.rays(x, y, yaw)
     hits = _Hits(len(d))
-    _walls(hits, arena, o, d)
-    _floor(hits, arena, o, d)
+    _walls(hits, arena, o, d, light)
+    _floor(hits, arena, o, d, light)
     _room(hits, arena, o, d)
     plane = _FloorPlane(d)
     for box in arena.all_boxes:
-        _box(hits, box, o, d, plane)
+        _box(hits, box, o, d, plane, light)
     for cyl in arena.cylinders:
-        _cylinder(hits, cyl, o, d, plane)
+        _cylinder(hits, cyl, o, d, plane, light)
+    if light.modulation is not None:  # the shipped light has none: its views keep their bytes
+        _modulate(hits, o, d, light.modulation)
     return np.clip(hits.rgb, 0.0, 1.0).reshape(camera.height, camera.width, 3).astype(np.float32)

@@ -6,6 +6,10 @@ Navigation (`simulate_navigation`), in OUT:
     lizard_robust1..6.bag  ROS 1 bags: the six harder (robustness) test runs, as above
     lizard_other.mcap      plain MCAP (mcap-ros2-support): a different path, JPEG, cmd, pose
     contact_learn.png, contact_robust5.png
+Navigation traversal pairs (`simulate_traversals`, `route_pairs.py`), in OUT, plain MCAP:
+    arena_learn.mcap + arena_same.mcap | arena_other.mcap     the arena's route, same or other conditions
+    hallN_learn.mcap + hallN_same.mcap | hallN_other.mcap     a serpentine route of N views (--frames N)
+    and a contact sheet (.png) of each
 Manipulation (`simulate_manipulation`), in OUT:
     pa10_learn/            rosbag2, MCAP storage: the 256-sample grasp trajectory
     pa10_noisy.bag         ROS 1 bag: the same motion with encoder noise
@@ -19,7 +23,8 @@ Manipulation with `arm="panda"` (`simulate_manipulation(..., arm="panda")`), in 
     panda_starts_far/      rosbag2, MCAP storage: start positions far from it
     panda_trajectory.png
 
-Everything is computed before the first file is written, each file is written atomically, and an
+The shipped sets are computed before the first file is written (a traversal pair is rendered as
+it is written, one file after the other); each file is written atomically, and an
 existing file is refused unless `overwrite=True`. The same seed gives byte-identical files.
 """
 
@@ -31,7 +36,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from sdmtool.errors import RecordingError
-from sdmtool.sim import manipulation, navigation, panda, panda_demo, pictures
+from sdmtool.sim import manipulation, navigation, panda, panda_demo, pictures, route_pairs
 from sdmtool.sim.camera import Camera
 from sdmtool.sources.write import write_recording
 
@@ -122,6 +127,21 @@ def simulate_navigation(out: Path | str, seed: int = 0, *, overwrite: bool = Fal
         written.append(pictures.contact_sheet(by_name["robust5"].images, out / NAVIGATION_PICTURES[1],
                                               title=f"robustness run 5: offsets, noise, occluder (seed {seed})"))
     return written
+
+
+def simulate_traversals(out: Path | str, seed: int = 0, *, overwrite: bool = False, condition: str = "same",
+                        frames: int | None = None, camera: Camera | None = None) -> list[Path]:
+    """A learning and a test traversal (`route_pairs.py`): in the arena under the same or other
+    conditions, or, with `frames`, along a hall's serpentine route of that many views."""
+    _check_seed(seed)
+    try:
+        pair = route_pairs.make_pair(seed, condition, frames)
+    except ValueError as err:
+        raise RecordingError(str(err)) from None
+    out = Path(out)
+    _prepare_out(out)
+    _refuse_existing(out, pair.names(), overwrite)
+    return route_pairs.write_pair(pair, out, camera, overwrite=overwrite)
 
 
 def simulate_manipulation(out: Path | str, seed: int = 0, *, overwrite: bool = False, arm: str = "pa10") -> list[Path]:

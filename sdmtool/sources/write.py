@@ -12,9 +12,10 @@ renames at the end, so a failure leaves nothing behind. An existing target is re
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -186,18 +187,34 @@ def _for_mcap_ros2(complete: dict[str, Any]) -> dict[str, Any]:
 # ---------------------------------------------------------------- writers
 
 
+def _check_message(msg: OutMessage) -> None:
+    if msg.msgtype not in _ROS2.fielddefs:
+        raise ValueError(f"{msg.topic}: unknown message type {msg.msgtype}")
+    if not 0 <= msg.log_time_ns < 2**63:
+        raise ValueError(f"{msg.topic}: log time {msg.log_time_ns} ns is not a valid int64 time")
+
+
 def _ordered(messages: Iterable[OutMessage]) -> list[OutMessage]:
     # Readers expect log-time order; the stable sort keeps the caller's order for equal times.
     msgs = list(messages)
     for msg in msgs:
-        if msg.msgtype not in _ROS2.fielddefs:
-            raise ValueError(f"{msg.topic}: unknown message type {msg.msgtype}")
-        if not 0 <= msg.log_time_ns < 2**63:
-            raise ValueError(f"{msg.topic}: log time {msg.log_time_ns} ns is not a valid int64 time")
+        _check_message(msg)
     return sorted(msgs, key=lambda m: m.log_time_ns)
 
 
-def _write_rosbag2(target: Path, msgs: list[OutMessage], compress: bool) -> None:
+def _in_order(messages: Iterator[OutMessage]) -> Iterator[OutMessage]:
+    """The messages one at a time, checked as `_ordered` checks them, and refused where a log time
+    goes back: a stream is written as it comes, so it cannot be sorted."""
+    last = -1
+    for msg in messages:
+        _check_message(msg)
+        if msg.log_time_ns < last:
+            raise ValueError(f"{msg.topic}: log time {msg.log_time_ns} ns comes after {last} ns in a presorted stream")
+        last = msg.log_time_ns
+        yield msg
+
+
+def _write_rosbag2(target: Path, msgs: Iterable[OutMessage], compress: bool) -> None:
     from rosbags.rosbag2 import Writer
     from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 
@@ -214,7 +231,7 @@ def _write_rosbag2(target: Path, msgs: list[OutMessage], compress: bool) -> None
             writer.write(connections[msg.topic], msg.log_time_ns, data)
 
 
-def _write_rosbag1(target: Path, msgs: list[OutMessage], compress: bool) -> None:
+def _write_rosbag1(target: Path, msgs: Iterable[OutMessage], compress: bool) -> None:
     from rosbags.rosbag1 import Writer
 
     writer = Writer(target)
@@ -236,7 +253,7 @@ def _write_rosbag1(target: Path, msgs: list[OutMessage], compress: bool) -> None
             writer.write(connections[msg.topic], msg.log_time_ns, data)
 
 
-def _write_mcap(target: Path, msgs: list[OutMessage], compress: bool) -> None:
+def _write_mcap(target: Path, msgs: Iterable[OutMessage], compress: bool) -> None:
     from mcap.writer import CompressionType
     from mcap_ros2.writer import Writer
 
@@ -261,22 +278,33 @@ _WRITERS = {"rosbag2": _write_rosbag2, "rosbag1": _write_rosbag1, "mcap": _write
 
 def write_recording(
     path: Path | str, messages: Iterable[OutMessage], *, fmt: Format, overwrite: bool = False,
-    compress: bool = True,
+    compress: bool = True, presorted: bool = False,
 ) -> Path:
     """Write `messages` as one recording at `path` and return the path.
 
     fmt: "rosbag2" (a folder with metadata.yaml and `<name>.mcap`, MCAP storage, zstd chunks),
     "rosbag1" (a `.bag` file, lz4 chunks) or "mcap" (a plain ROS 2 MCAP written with
     mcap-ros2-support, zstd chunks). `compress=False` writes uncompressed chunks.
+    `presorted=True`: `messages` come in log-time order already (a ValueError where one goes back)
+    and are written one at a time as the iterable yields them, never all held at once: for long
+    recordings rendered frame by frame.
     """
     if fmt not in _WRITERS:
         raise RecordingError(f"recording format {fmt!r} for {path} is not one of {', '.join(FORMATS)}")
     path = Path(path)
     if path.exists() and not overwrite:
         raise RecordingError(f"{path} exists already; refusing to overwrite it (use --force)")
-    msgs = _ordered(messages)
-    if not msgs:
-        raise RecordingError(f"{path}: no messages to write")
+    msgs: Iterable[OutMessage]
+    if presorted:
+        stream = iter(messages)
+        first = next(stream, None)
+        if first is None:
+            raise RecordingError(f"{path}: no messages to write")
+        msgs = _in_order(itertools.chain([first], stream))
+    else:
+        msgs = _ordered(messages)
+        if not msgs:
+            raise RecordingError(f"{path}: no messages to write")
     # The temporary folder sits beside the target so the final rename stays on one filesystem;
     # inside it the recording already has its final name (rosbag2 names its storage file after it).
     clear_stale(path)  # what a writer killed outright (kill -9) left beside it
