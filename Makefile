@@ -48,6 +48,7 @@ bench: venv
 REC := datasets/recordings
 NAV := $(REC)/navigation
 NAVP := $(REC)/navigation_paper
+COND := $(REC)/conditions
 ARM := $(REC)/manipulation
 PANDA := $(REC)/panda
 PANDA_JOINTS := panda_joint1,panda_joint2,panda_joint3,panda_joint4,panda_joint5,panda_joint6,panda_joint7
@@ -67,12 +68,14 @@ reproduce: venv
 	  echo "reference recordings missing or changed: regenerating"; cd $(CURDIR) && \
 	  $(SDM) simulate navigation --out $(NAV) --seed 0 --force >/dev/null && \
 	  $(SDM) simulate navigation --testbed paper --out $(NAVP) --seed 0 --force >/dev/null && \
+	  $(SDM) simulate navigation --conditions other --out $(COND) --seed 0 --force >/dev/null && \
 	  $(SDM) simulate manipulation --out $(ARM) --seed 0 --force >/dev/null && \
 	  $(SDM) simulate manipulation --arm panda --out $(PANDA) --seed 0 --force >/dev/null; }
 	$(SDM) ingest $(NAV)/lizard_learn $(NAV)/lizard_repeat?.bag $(NAV)/lizard_robust?.bag $(NAV)/lizard_other.mcap --kind navigation \
 	  --image-topic /camera/image_raw/compressed --out datasets/lizard --force
 	$(SDM) ingest $(NAVP)/lizard_learn $(NAVP)/lizard_repeat?.bag --kind navigation \
 	  --image-topic /camera/image_raw/compressed --out datasets/lizard_paper --force
+	$(SDM) ingest $(COND)/arena_learn.mcap $(COND)/arena_other.mcap --kind navigation --out datasets/conditions --force
 	$(SDM) ingest $(ARM)/pa10_learn $(ARM)/pa10_noisy.bag $(ARM)/pa10_starts_near.mcap $(ARM)/pa10_starts_far.bag \
 	  --kind manipulation --out datasets/pa10 --force
 	$(SDM) ingest $(PANDA)/panda_learn $(PANDA)/panda_noisy.bag $(PANDA)/panda_starts_near.bag $(PANDA)/panda_starts_far \
@@ -108,6 +111,7 @@ lock:
 	$(MAKE) venv
 	$(SDM) simulate navigation --out $(NAV) --seed 0 --force >/dev/null
 	$(SDM) simulate navigation --testbed paper --out $(NAVP) --seed 0 --force >/dev/null
+	$(SDM) simulate navigation --conditions other --out $(COND) --seed 0 --force >/dev/null
 	$(SDM) simulate manipulation --out $(ARM) --seed 0 --force >/dev/null
 	$(SDM) simulate manipulation --arm panda --out $(PANDA) --seed 0 --force >/dev/null
 	cd $(REC) && find . -type f \( -name '*.bag' -o -name '*.mcap' -o -name '*.yaml' \) | LC_ALL=C sort \

@@ -172,12 +172,20 @@ def recipe() -> None:
 @click.option("--dataset", "dataset_dir", required=True, type=click.Path(file_okay=False, path_type=str), help="Dataset folder written by `sdmtool ingest`.")
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=str), help="Recipe file to write, e.g. recipes/mine.toml.")
 @click.option("--force", is_flag=True, help="Replace an existing recipe file.")
-def recipe_new(dataset_dir: str, out: str, force: bool) -> None:
+@click.option("--learn", default=None, metavar="LABEL", help="The learning run, by label (default: the dataset's first run).")
+@click.option("--test", "tests", multiple=True, metavar="LABEL",
+              help="A test run, by label; once per run (default: every run but the learning run).")
+def recipe_new(dataset_dir: str, out: str, force: bool, learn: str | None, tests: tuple[str, ...]) -> None:
     """Write a commented recipe that fits a dataset: protocol from its kind, layout from its fields,
-    the three modes with 1 and 5 copies, runs named from the dataset."""
+    the three modes with 1 and 5 copies, the runs chosen with --learn / --test (default: the first
+    run learns, the others are test runs). Says on stderr which run is which and what it chose;
+    prints the recipe's path."""
     from sdmtool.recipe.new import write_recipe
 
-    click.echo(str(write_recipe(dataset_dir, out, force=force)))
+    path, written = write_recipe(dataset_dir, out, force=force, learn=learn, tests=list(tests) or None)
+    for line in written.notes:  # which run is which, and the choices: stdout stays the path alone
+        click.echo(line, err=True)
+    click.echo(str(path))
 
 
 # --- info and ingest (recordings -> datasets) ----------------------------------------------
@@ -292,17 +300,41 @@ def ingest(paths, kind, out, labels, image_topic, joint_topic, joints, pose_topi
               help="manipulation: the PA10-6C with its tool pose (default) or a Franka Panda demonstration, joint states only.")
 @click.option("--testbed", type=click.Choice(["arena", "paper"]), default=None,
               help="navigation: our textured arena with objects, every run (default), or the paper's testbed (an empty white sheet, a dim camera), the learning and repeat runs.")
-def simulate(domain, out, seed, force, arm, testbed) -> None:
-    """Write the reference recordings of DOMAIN (Lizard arena, PA10-6C or Panda arm) as MCAP and bag files."""
+@click.option("--conditions", type=click.Choice(["same", "other"]), default=None,
+              help="navigation: instead of the shipped set, a learning and a test traversal of one route, the test under the same conditions or another season, light and speed.")
+@click.option("--frames", type=click.IntRange(min=10), default=None,
+              help="navigation: the traversal pair along a serpentine route of this many views through a hall built for it (conditions default: same).")
+@click.option("--camera", "camera_size", default=None, metavar="WxH",
+              help="navigation traversal pair: the camera's image size (default 240x192; smaller renders faster).")
+def simulate(domain, out, seed, force, arm, testbed, conditions, frames, camera_size) -> None:
+    """Write the reference recordings of DOMAIN (Lizard arena, PA10-6C or Panda arm) as MCAP and bag
+    files, or (--conditions, --frames) a learning and a test traversal with their true poses."""
+    from sdmtool.dataset.preprocess import parse_size
     from sdmtool.errors import UsageError
-    from sdmtool.sim.recordings import SIMULATORS
+    from sdmtool.sim.recordings import SIMULATORS, simulate_traversals
 
     if arm is not None and domain != "manipulation":
         raise UsageError(f"--arm applies to the manipulation domain; got domain {domain!r}")
-    if testbed is not None and domain != "navigation":
-        raise UsageError(f"--testbed applies to the navigation domain; got domain {domain!r}")
-    options = {"arm": arm} if arm else {"testbed": testbed} if testbed else {}
-    for path in SIMULATORS[domain](out, seed, overwrite=force, **options):
+    pair = conditions is not None or frames is not None
+    for given, name in ((testbed, "--testbed"), (conditions, "--conditions"), (frames, "--frames"), (camera_size, "--camera")):
+        if given is not None and domain != "navigation":
+            raise UsageError(f"{name} applies to the navigation domain; got domain {domain!r}")
+    if pair and testbed is not None:
+        raise UsageError("--testbed writes the shipped set; --conditions and --frames write a traversal pair in the arena or a hall: give one or the other")
+    if camera_size is not None and not pair:
+        raise UsageError("--camera applies to a traversal pair (--conditions or --frames)")
+    if pair:
+        from sdmtool.sim.camera import Camera
+
+        try:
+            camera = Camera(*parse_size(camera_size)) if camera_size else None
+        except ValueError as err:
+            raise UsageError(f"--camera: {err}") from None
+        paths = simulate_traversals(out, seed, overwrite=force, condition=conditions or "same", frames=frames, camera=camera)
+    else:
+        options = {"arm": arm} if arm else {"testbed": testbed} if testbed else {}
+        paths = SIMULATORS[domain](out, seed, overwrite=force, **options)
+    for path in paths:
         click.echo(str(path))
 
 

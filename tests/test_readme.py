@@ -76,5 +76,7 @@ def test_the_readme_flow_runs_as_written(tmp_path, monkeypatch, flow, report):
         assert result.exit_code == 0, f"{line}\n{result.output}"
         outputs.append(result.output)
     assert not any("warning:" in out for out in outputs), "\n".join(outputs)
-    table = (tmp_path / "reports" / report / "table4.md").read_text()
+    # recipe new writes report.paper = false: the route's own figures (results.md), no Table IV
+    assert not (tmp_path / "reports" / report / "table4.md").exists()
+    table = (tmp_path / "reports" / report / "results.md").read_text()
     assert not [w for w in WARNINGS if w in table], table

@@ -107,3 +107,51 @@ class _OpenCVThreads:
 
 
 opencv_single_threaded = _OpenCVThreads().single
+
+
+def patch_normalise(frames: np.ndarray, *, patch: int = 8) -> np.ndarray:
+    """Each non-overlapping patch x patch patch to zero mean and unit variance (float32).
+
+    The variance is the population one (ddof = 0), so each patch's values have variance exactly 1;
+    a flat patch (standard deviation below 1e-6 grey levels) becomes zeros. When H or W is not a
+    multiple of ``patch`` the leftover bottom rows / right columns form smaller patches of their
+    own (e.g. 80 x 66 with patch 8 has a last column of 8 x 2 patches), normalised the same way.
+    """
+    a = np.asarray(frames)
+    single = a.ndim == 2
+    if single:
+        a = a[None]
+    if a.ndim != 3:
+        raise ValueError(f"frames must be (n, H, W), got shape {a.shape}")
+    if patch < 1:
+        raise ValueError(f"patch must be >= 1, got {patch}")
+    n, h, w = a.shape
+    out = np.empty((n, h, w), dtype=np.float32)
+    x = a.astype(np.float64, copy=False)
+    # Four regions at most: the full patches and the bottom, right and corner leftovers; each is
+    # reshaped to (n, rows, ph, cols, pw) so every patch is normalised in one numpy call.
+    hf, wf = (h // patch) * patch, (w // patch) * patch
+    for r0, r1, ph in ((0, hf, patch), (hf, h, h - hf)):
+        for c0, c1, pw in ((0, wf, patch), (wf, w, w - wf)):
+            if r1 <= r0 or c1 <= c0:
+                continue
+            block = x[:, r0:r1, c0:c1].reshape(n, (r1 - r0) // ph, ph, (c1 - c0) // pw, pw)
+            mean = block.mean(axis=(2, 4), keepdims=True)
+            std = block.std(axis=(2, 4), keepdims=True)
+            flat = std < 1e-6
+            z = np.where(flat, 0.0, (block - mean) / np.where(flat, 1.0, std))
+            out[:, r0:r1, c0:c1] = z.reshape(n, r1 - r0, c1 - c0)
+    return out[0] if single else out
+
+
+# Patch-normalised frames as grey levels for the memory's address: PATCH_GREY_SCALE grey levels per
+# standard deviation around mid grey, so +-3.2 sd fit in a byte (a patch's values lie within
+# +-sqrt(patch**2 - 1) sd, and beyond 3.2 sd are few). SeqSLAM's patch normalisation (Milford and
+# Wyeth 2012) takes out the light's level and contrast patch by patch.
+PATCH_GREY_SCALE = 40.0
+
+
+def patch_normalised_grey(frames: np.ndarray, patch: int = 8) -> np.ndarray:
+    """`patch_normalise`d frames back as uint8 grey: 128 + PATCH_GREY_SCALE x z, clipped to 0..255."""
+    z = patch_normalise(frames, patch=patch)
+    return np.clip(np.round(z * PATCH_GREY_SCALE + 128.0), 0, 255).astype(np.uint8)

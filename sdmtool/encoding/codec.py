@@ -6,7 +6,7 @@ sorted positions of the item that form the address.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -106,9 +106,13 @@ MAX_ITEM_WIDTH = 2**26
 class Codec:
     """Item vectors of one layout under one encoding (see docs/ARCHITECTURE.md)."""
 
-    def __init__(self, layout: Layout, encoding: str, **options: Any) -> None:
+    def __init__(self, layout: Layout, encoding: str, *,
+                 image_transform: Callable[[np.ndarray], np.ndarray] | None = None, **options: Any) -> None:
         self.layout = layout
         self.encoding = encoding
+        # What the navigation image goes through before it is encoded (the recipe's
+        # `layout.patch_normalise`); decoding gives the transformed image back. None: as stored.
+        self.image_transform = image_transform
         self.options = _complete_options(layout, encoding, options)
         self.codes: dict[str, FieldCode] = {
             f.name: field_code(f, encoding, self.options) for f in layout.fields
@@ -155,6 +159,8 @@ class Codec:
             raise EncodingError(
                 f"records lack field(s) {', '.join(missing)} of layout {self.layout.name!r}"
             )
+        if self.image_transform is not None and "image" in records:
+            records = {**records, "image": self.image_transform(np.asarray(records["image"]))}
         values = {f.name: checked_values(f, records[f.name]) for f in self.layout.fields}
         counts = {len(v) for v in values.values()}
         if len(counts) != 1:
@@ -181,14 +187,16 @@ class Codec:
         return {name: code.decode(v[:, self.slices[name]]) for name, code in self.codes.items()}
 
 
-def make_codec(layout: Layout, encoding: str, **options: Any) -> Codec:
+def make_codec(layout: Layout, encoding: str, *,
+               image_transform: Callable[[np.ndarray], np.ndarray] | None = None, **options: Any) -> Codec:
     """The codec of ``layout`` under ``encoding`` (one of ENCODINGS).
 
     Options: gray/optimised ``floats`` ('error' or 'nbc'); optimised ``seed`` (of the 8-bit
     table search); sum-code ``unsorted`` (bool) and ``seed``; arithmetic ``number_dtype``
-    (None for the automatic rule, 'uint8' or 'float64').
+    (None for the automatic rule, 'uint8' or 'float64'). ``image_transform``: a step the image
+    field goes through before it is encoded (as `Codec.image_transform`).
     """
-    return Codec(layout, encoding, **options)
+    return Codec(layout, encoding, image_transform=image_transform, **options)
 
 
 def checked_values(field: Field, raw: Any) -> np.ndarray:

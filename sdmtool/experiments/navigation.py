@@ -7,6 +7,11 @@ dynamic: `radius_factor` x the noise level measured after learning, on the run's
 predicted index is read from the recalled item. A step back in the predicted index is a prediction
 error; errors are averaged over the test runs. Distance statistics are taken over `queries` frames
 spread evenly over all test runs.
+
+Beside the step backs each run records what its predicted indices say about the answer itself
+(`predicted_index_stats`): its most common index and that index's share of the frames, how many
+distinct indices it predicted, and how many name no learnt frame (a blended read can decode one);
+results/memory_warnings.py warns from them.
 """
 
 from __future__ import annotations
@@ -73,6 +78,7 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
                 "hard_locations": int(memory.n_locations_),
                 "mean_activated": float(activated.mean()),
                 "frames_read_from_nearest": fallbacks,  # nothing within the radius held data
+                **predicted_index_stats(predicted, len(stored)),
             }
         )
         if case.truth is not None:  # scored against the truth after every run is read
@@ -105,6 +111,8 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
         "errors_per_run": [r["errors"] for r in runs],
         "radius": float(np.mean([r["radius"] for r in runs])),
         "radius_kind": "dynamic" if case.memory.radius == "dynamic" else "fixed",
+        # The read-out: with "closest" the radius never reaches the answer (memory_warnings.py).
+        "predict": case.protocol.predict,
         "hard_locations": float(np.mean([r["hard_locations"] for r in runs])),
         "frames_read_from_nearest": int(sum(r["frames_read_from_nearest"] for r in runs)),
         "vector_bits": vector_bits(codec),
@@ -120,6 +128,25 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
         metrics["localisation"], curves = place_recognition(case, dataset, learn, tests, codec, stored, test_items, reads)
         arrays.update(curves)
     return metrics, arrays
+
+
+def predicted_index_stats(predicted: np.ndarray, learnt: int) -> dict:
+    """What a run's predicted indices say beyond its step backs: its most common index and that
+    index's share of the frames (ties: the smallest index), the distinct indices, and the reads
+    that decoded an index outside the learning run's 0 .. learnt - 1, with the range predicted."""
+    p = np.asarray(predicted, dtype=np.int64)
+    if p.size == 0:
+        return {"predicted_mode": None, "predicted_share_of_mode": 0.0, "distinct_predicted": 0,
+                "unlearnt_predictions": 0, "predicted_range": None}
+    values, counts = np.unique(p, return_counts=True)
+    top = int(np.argmax(counts))
+    return {
+        "predicted_mode": int(values[top]),
+        "predicted_share_of_mode": float(counts[top] / p.size),
+        "distinct_predicted": int(values.size),
+        "unlearnt_predictions": int(np.count_nonzero((p < 0) | (p >= learnt))),
+        "predicted_range": [int(p.min()), int(p.max())],
+    }
 
 
 def _closest_views(codec, stored: np.ndarray, recalls: list, label: str) -> dict[str, np.ndarray]:

@@ -5,10 +5,12 @@ experiments, which all use them)."""
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
+from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sdmtool.dataset.preprocess import patch_normalised_grey as patched_grey
 from sdmtool.encoding.codec import Codec, make_codec
 from sdmtool.encoding.layout import (
     ORIENTATION_FIELDS,
@@ -56,7 +58,9 @@ def build_layout(case: Case, learnt: Mapping[str, np.ndarray] | None = None) -> 
 def build_codec(case: Case, learnt: Mapping[str, np.ndarray] | None = None) -> Codec:
     """The case's codec; `learnt`: the learning run's records, for the manipulation preset's ranges."""
     assert case.encoding is not None
-    return make_codec(build_layout(case, learnt), case.encoding.name, **case.encoding.options)
+    patch = case.layout.patch_normalise if case.layout is not None else 0
+    transform = partial(patched_grey, patch=patch) if patch else None
+    return make_codec(build_layout(case, learnt), case.encoding.name, image_transform=transform, **case.encoding.options)
 
 
 def joint_field_names(n: int) -> list[str]:

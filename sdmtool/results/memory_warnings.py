@@ -1,11 +1,33 @@
 """Warnings when the memory is not doing its job, read from a case's metrics (plain data), for the
 terminal summary of `sdmtool run` and the notes of the report.
 
+About the radius, only where the read-out uses it (`metrics["predict"]` is "read", the default,
+or absent in older results; `protocol.predict = "closest"` takes the index from the closest
+location whatever the radius):
+
 - more than `FALLBACK_LIMIT` of the reads found no location within the radius holding data and were
-  read from the nearest location instead (the radius is too small for the data);
-- the radius activates more than `ACTIVATION_LIMIT` of the hard locations on average (too large:
-  every read blends most of the memory);
-- a closed loop (a manipulation test run or start position, a drive) stopped before the end of its trajectory.
+  read from the nearest location instead;
+- the radius activates more than `ACTIVATION_LIMIT` of the hard locations on average (every read
+  blends most of the memory).
+
+Neither says which way to move the radius: a larger one is not better for reads that fall back
+(a read that sums more locations may localise worse). Advice comes only where it was measured on
+this run: with ground truth (`metrics["localisation"]`), when the closest location alone
+(`sdm-closest`, scored on the very same frames) has a higher recall@1 than the read (`sdm`), a
+warning names both figures and the recipe key to change (`protocol.predict`, "read" -> "closest").
+
+About the answer itself, from what each test run or drive records of its predicted indices
+(experiments/navigation.py, `predicted_index_stats`), since a constant answer makes no step backs:
+
+- nearly constant: on a run of at least `CONSTANT_MIN_FRAMES` frames, of a route of at least
+  `CONSTANT_MIN_LEARNT` learnt frames, one index is predicted on `CONSTANT_SHARE` (half) of the
+  frames or more, or the run predicts at most `DISTINCT_FRACTION` (a tenth) as many distinct
+  indices as min(its frames, the learnt frames), the most a run along the route can predict;
+- unlearnt: any read decoded an index the learning run does not have (below 0, or at least its
+  number of frames; a blended bitwise read can decode 503 from a route of 500).
+
+And a closed loop (a manipulation test run or start position, a drive) stopped before the end of
+its trajectory.
 
 The experiments' own notes (the recipe asks for more distance queries than there are frames) are
 in `metrics["notes"]`; `case_notes` gives both, for the report.
@@ -17,6 +39,10 @@ from typing import Any
 
 FALLBACK_LIMIT = 0.20
 ACTIVATION_LIMIT = 0.50
+CONSTANT_SHARE = 0.50
+DISTINCT_FRACTION = 0.10
+CONSTANT_MIN_FRAMES = 10
+CONSTANT_MIN_LEARNT = 3  # a route of 1 or 2 views has too few indices to tell
 
 
 def case_notes(metrics: dict[str, Any]) -> list[str]:
@@ -26,14 +52,13 @@ def case_notes(metrics: dict[str, Any]) -> list[str]:
 
 def memory_warnings(metrics: dict[str, Any]) -> list[str]:
     """The warnings for one case's metrics (navigation, manipulation or drive); [] when all is well."""
-    found: list[str] = []
     runs = metrics.get("runs", [])
     domain = metrics.get("domain")
     if domain == "navigation":
         reads = sum(r["frames"] for r in runs)
         # A replayed test run records its own memory's size; an autonomous run shares the case's.
         activation = [(r["mean_activated"], r.get("hard_locations", metrics.get("hard_locations")), r["radius"],
-                       f" on run {r['run'] if 'run' in r else r['drive']}") for r in runs if "mean_activated" in r]
+                       f" on run {_name(r)}") for r in runs if "mean_activated" in r]
     elif domain == "manipulation":
         reads = sum(r["steps"] for r in runs)
         activation = []  # the closed loop does not record how many locations each read activated
@@ -41,18 +66,83 @@ def memory_warnings(metrics: dict[str, Any]) -> list[str]:
         reads = sum(r["frames"] for r in runs)
         activation = [(metrics["mean_activated"], metrics["hard_locations"], metrics["radius"], "")] if "mean_activated" in metrics else []
     else:
-        return found
+        return []
+    found = _radius(metrics, reads, activation) if metrics.get("predict", "read") != "closest" else []
+    found += _answers(metrics, runs, reads)
+    found += _stalled(metrics, domain, runs)
+    return found
+
+
+def _name(run: dict) -> str:
+    return str(run["run"] if "run" in run else run["drive"])
+
+
+def _radius(metrics: dict[str, Any], reads: int, activation: list[tuple]) -> list[str]:
+    """The radius warnings, then the advice measured on this run where there is any."""
+    found = []
     fallbacks = int(metrics.get("frames_read_from_nearest") or 0)
     if reads and fallbacks / reads > FALLBACK_LIMIT:
+        # Says what happened, not which way to move the radius: a larger one was measured to hurt.
         found.append(f"{fallbacks} of {reads} reads ({100 * fallbacks / reads:.0f} %) found no location holding data within "
-                     f"radius {metrics['radius']:.4g} and fell back to the nearest location: the radius is too small for these data")
+                     f"radius {metrics['radius']:.4g} and fell back to the nearest location: those reads are the nearest "
+                     f"location's alone, not a read within the radius")
     crowded = [entry for entry in activation if entry[1] and entry[0] / entry[1] > ACTIVATION_LIMIT]
     if crowded:
         a, n, radius, where = max(crowded, key=lambda entry: entry[0] / entry[1])  # the worst run
         found.append(f"radius {radius:.4g} activates {a:.0f} of {n:.0f} hard locations on average{where} "
                      f"({100 * a / n:.0f} %, more than half): every read blends most of the memory")
-    found += _stalled(metrics, domain, runs)
+    if found:
+        found += _measured_advice(metrics)
     return found
+
+
+def _measured_advice(metrics: dict[str, Any]) -> list[str]:
+    """Advice from the ground truth of this very run: the closest location's recall@1 against the
+    read's, both scored on the same frames (experiments/place_recognition.py); none without truth
+    or where the read does at least as well."""
+    localisation = metrics.get("localisation") or {}
+    methods = localisation.get("methods", {})
+    read = methods.get("sdm", {}).get("recall@1")
+    closest = methods.get("sdm-closest", {}).get("recall@1")
+    if read is None or closest is None or closest <= read:
+        return []
+    return [f"the closest location alone localises better on this run: recall@1 {closest:.2f} against the read's {read:.2f} "
+            f"(ground truth, within {localisation.get('tolerance_frames', 0)} frames); protocol.predict = \"read\" -> "
+            f"\"closest\" reads it, and the radius then no longer reaches the answer"]
+
+
+def _answers(metrics: dict[str, Any], runs: list[dict], reads: int) -> list[str]:
+    """A nearly constant predicted index, and indices the learning run does not have."""
+    learnt = metrics.get("items_learnt")
+    scored = [r for r in runs if r.get("predicted_share_of_mode") is not None]
+    if not learnt or not scored:
+        return []  # a manipulation case, or a result written before these were recorded
+    found = []
+    constant = [r for r in scored if _nearly_constant(r, int(learnt))]
+    if constant:
+        r = max(constant, key=lambda run: (run["predicted_share_of_mode"], -run["distinct_predicted"]))  # the worst run
+        share, frames = r["predicted_share_of_mode"], r["frames"]
+        errors = f"; its {r['errors']} step back(s) say nothing of its accuracy" if "errors" in r else ""
+        found.append(f"the predicted index is nearly constant on {len(constant)} of {len(runs)} run(s): index {r['predicted_mode']} "
+                     f"on {round(share * frames)} of {frames} frames ({100 * share:.0f} %) of run {_name(r)}, "
+                     f"{r['distinct_predicted']} distinct index(es) in all{errors}")
+    unlearnt = [r for r in scored if r.get("unlearnt_predictions")]
+    if unlearnt:
+        count = sum(r["unlearnt_predictions"] for r in unlearnt)
+        r = max(unlearnt, key=lambda run: run["unlearnt_predictions"])
+        low, high = r["predicted_range"]
+        example = high if high >= learnt else low
+        found.append(f"{count} of {reads} reads ({100 * count / reads:.0f} %) decoded an index the learning run does not have "
+                     f"(it has {learnt} frames, 0 to {learnt - 1}; run {_name(r)} read {example}): such a read names no learnt frame")
+    return found
+
+
+def _nearly_constant(run: dict, learnt: int) -> bool:
+    frames = int(run["frames"])
+    if frames < CONSTANT_MIN_FRAMES or learnt < CONSTANT_MIN_LEARNT:
+        return False
+    return (run["predicted_share_of_mode"] >= CONSTANT_SHARE
+            or run["distinct_predicted"] <= DISTINCT_FRACTION * min(frames, learnt))
 
 
 def _stalled(metrics: dict[str, Any], domain: str, runs: list[dict]) -> list[str]:

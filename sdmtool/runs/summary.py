@@ -35,6 +35,8 @@ def summary_rows(planned: list) -> tuple[list[dict[str, Any]], list[str]]:
             row = {"case": r.name, **{k: m.get(k) for k in _COLUMNS}}
             if m.get("domain") == "manipulation":
                 row["reached_end"] = reached_end(m)
+            if m.get("localisation"):  # with ground truth, step backs never stand alone as the accuracy
+                row["recall@1"] = m["localisation"]["methods"]["sdm"]["recall@1"]
         rows.append({"warn": "!" if found else "", **row})
     if not any(row["warn"] for row in rows):
         for row in rows:
