@@ -59,7 +59,7 @@ PANDA_JOINTS := panda_joint1,panda_joint2,panda_joint3,panda_joint4,panda_joint5
 # finish together. Their numba threads share the cores: passive OpenMP threads sleep instead of
 # spinning while the other lane's process needs the core.
 MAIN_RECIPES := table4 table4_arena replay robustness
-REPORTS := drive main family step_backs manipulation_spread panda encodings panda_closest radius theory manipulation navigation
+REPORTS := drive main table4_calibrated baselines family step_backs manipulation_spread panda encodings panda_closest radius theory manipulation navigation
 REPRODUCE_JOBS ?= $(shell nproc 2>/dev/null || getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
 MADE := results/.made
 

@@ -101,6 +101,19 @@ def test_a_change_of_light_level_and_contrast_leaves_the_patched_address_alone(t
                               patch_normalised_grey(frame.astype(np.uint8))[0])
 
 
+def test_the_default_leaves_every_existing_hash_and_patching_makes_another_case(tmp_path, monkeypatch):
+    import sdmtool.recipe.model as model_module
+
+    hashed: list[dict] = []
+    dumps = model_module.json.dumps
+    monkeypatch.setattr(model_module.json, "dumps", lambda doc, **kw: hashed.append(doc) or dumps(doc, **kw))
+    plain, patched = _case(tmp_path, 0), _case(tmp_path, 8)
+    hashed.clear()  # loading a recipe dumps other documents too
+    assert plain.digest() != patched.digest()
+    # patch_normalise = 0 (the frames as stored, as before the key) hashes no key: no result reruns.
+    assert "patch_normalise" not in hashed[0]["layout"] and hashed[1]["layout"]["patch_normalise"] == 8
+
+
 def test_patch_normalise_is_a_navigation_key(tmp_path):
     text = RECIPE.format(path=tmp_path, width=16, height=16, patch=8, encoding="nbc").replace(
         'preset = "navigation"', 'preset = "manipulation"').replace("image_size = [16, 16]\n", "")
@@ -137,3 +150,10 @@ def test_on_the_other_conditions_route_the_patched_sequence_read_matches_seqslam
     assert patched["sequence-10"] >= 0.9 * patched["seqslam-10"]
     assert patched["sdm-closest"] > plain["sdm-closest"]
     assert patched["sequence-10"] > 2 * patched["sdm"]
+    # The report tells the two memories apart: the patch-normalised one has rows of its own.
+    report = CliRunner().invoke(main, ["report", str(tmp_path / "results0" / "patched"), str(tmp_path / "results8" / "patched"),
+                                       "--out", str(tmp_path / "report"), "--no-plots"])
+    assert report.exit_code == 0, report.output
+    table = (tmp_path / "report" / "localisation.md").read_text()
+    assert "SDM sequence read, 10 frames (sum-code, patch-normalised 8, 1 copy)" in table
+    assert "SDM sequence read, 10 frames (sum-code, 1 copy)" in table

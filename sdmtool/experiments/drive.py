@@ -16,8 +16,10 @@ sensor and JPEG, then ingest's decoding and preprocessing), read the memory with
 
 A drive reaches the goal when it stops at the end of the route within `goal_radius_m` of the
 route's last view. The dynamic reading radius is calibrated on the drive's first views: the robot
-takes `calibration_frames` views standing at its start pose before it sets off. Every random
-choice (sensor noise, actuator noise) comes from the protocol seed, the start and the drive.
+takes `calibration_frames` views standing at its start pose before it sets off (with
+`memory.calibration = "causal"` the radius is then re-set after every read from the closest
+distances read so far: sdmtool/experiments/setup.py, `RunningNoise`). Every random choice
+(sensor noise, actuator noise) comes from the protocol seed, the start and the drive.
 Choices and their reasons: docs/simulation.md, "The closed-loop drive".
 """
 
@@ -40,6 +42,7 @@ from sdmtool.experiments.metrics import (
     summarise_distances,
     wilson_interval,
 )
+from sdmtool.experiments.navigation import predicted_index_stats
 from sdmtool.experiments.setup import CaseMemory, queries_note, run_records, vector_bits
 from sdmtool.recipe.case_layout import build_codec
 from sdmtool.recipe.model import Case, StartSet
@@ -161,6 +164,7 @@ class MemoryReader:
         self.learnt, self.codec, self.calibration_frames = learnt, codec, calibration_frames
         self.source = "closest" if predict == "closest" else "data"
         self.memory = None
+        self.radii: list[float] = []  # each read's radius since the last calibration
 
     def cues(self, views: np.ndarray) -> np.ndarray:
         """Items for views: the view as image, zeros elsewhere (only the image addresses)."""
@@ -172,6 +176,7 @@ class MemoryReader:
     def calibrate(self, views: np.ndarray) -> tuple[float, float | None]:
         """Set the reading radius for a drive from its first views; (radius, noise or None)."""
         self.memory, radius, noise = self.learnt.for_run(self.cues(views))
+        self.radii = []
         return radius, noise
 
     def read(self, view: np.ndarray) -> Recalled:
@@ -181,8 +186,18 @@ class MemoryReader:
         item = self.codec.decode(getattr(recall, self.source)[None])
         seen = self.codec.decode(cue)["image"][0]
         distances = query_distances(self.memory.distances(cue[0])[None])[0]
+        self.radii.append(float(self.memory.radius))
+        if self.learnt.running is not None:  # memory.calibration = "causal": the next read's radius
+            self.learnt.running.add(self.memory, distances[0])
         return Recalled(int(item["i"][0]), int(item["motion"][0]), item["image"][0], seen, bool(recall.fallback),
                         int(recall.n_activated), distances)
+
+    def moved_radius(self) -> tuple[float, float] | None:
+        """With `memory.calibration = "causal"`, where the radius moves with the reads: (the mean
+        radius of the reads since calibrating, the noise now) for the drive's record; else None."""
+        if self.learnt.running is None or not self.radii:
+            return None
+        return float(np.mean(self.radii)), self.learnt.running.noise
 
 
 @dataclass(frozen=True)
@@ -353,6 +368,9 @@ def drive(reader: MemoryReader, route: LearntRoute, eyes: RobotCamera, start: np
                 break
         view = eyes.view(pose, sensor)
     trace.final_pose = pose
+    moved = getattr(reader, "moved_radius", lambda: None)()  # a scripted test reader has none
+    if moved is not None:
+        trace.radius, trace.noise = moved
     return trace
 
 
@@ -394,6 +412,8 @@ def drive_metrics(trace: Trace, route: LearntRoute, goal_radius_m: float) -> dic
         "collided": trace.stop == "collision",
         "radius": float(trace.radius),
         "noise": trace.noise,
+        # What the predicted indices say beyond the step backs (results/memory_warnings.py).
+        **predicted_index_stats(np.asarray(trace.predicted), len(route.poses)),
     }
 
 
@@ -518,6 +538,8 @@ def autonomous_metrics(made: Drives, queries: int, dynamic: bool) -> tuple[dict,
         "turns_per_run": float(np.mean([d["turns"] for d in drives])),
         "radius": float(np.mean([d["radius"] for d in drives])),
         "radius_kind": "dynamic" if dynamic else "fixed",
+        # The read-out: with "closest" the radius never reaches the answer (memory_warnings.py).
+        "predict": "closest" if made.reader.source == "closest" else "read",
         "hard_locations": int(made.reader.memory.n_locations_) if made.reader.memory is not None else 0,
         "frames_read_from_nearest": int(sum(d["frames_read_from_nearest"] for d in drives)),
         "reached_goal": reached,

@@ -82,16 +82,46 @@ def noise_level(memory: SDM, calibration: np.ndarray) -> float:
     return float(memory.distances_many(calibration).min(axis=1).mean())
 
 
+# memory.calibration = "causal": the noise is this quantile of the closest distances read so far.
+# Not the mean: along a drive the closest distance varies 1 to 6 x the start views' (the robot
+# drifts between and beside the learnt views), so a radius of 1.2 x the mean misses 17 to 33 % of
+# the reads; not the maximum: 1.2 x the largest nbc distance reaches past the mean distance to all
+# locations and activates most of the memory (docs/memory.md, "The radius between views").
+CAUSAL_QUANTILE = 0.9
+
+
+class RunningNoise:
+    """memory.calibration = "causal": the closest distances of every frame a case's memory has read
+    so far (each drive's calibration views, then each grab, over the case's drives in order), and the
+    radius they give: radius_factor x their CAUSAL_QUANTILE, re-set after each read, so a read's
+    radius comes from earlier frames only."""
+
+    def __init__(self, factor: float) -> None:
+        self.factor = factor
+        self.closest: list[float] = []
+
+    @property
+    def noise(self) -> float:
+        return float(np.quantile(self.closest, CAUSAL_QUANTILE))
+
+    def add(self, memory: SDM | ShardedSDM, closest: np.ndarray | float) -> None:
+        """Take the closest distances of frames just read and re-set the memory's radius."""
+        self.closest.extend(np.atleast_1d(np.asarray(closest, dtype=np.float64)).tolist())
+        memory.radius = self.factor * self.noise
+
+
 class CaseMemory:
     """The memory a case reads: learnt once, then read by every test run with that run's own radius.
 
     Reading radius: fixed, or dynamic: `radius_factor` x the noise, the mean distance from the run's
     first `calibration_frames` frames to their closest hard location, measured after learning
-    against the hard locations that exist. Learning radius: `memory.learn_radius` (0 by default,
-    each datum gets `copies` locations of its own). Only `learn_radius = "read"` with a dynamic
-    radius ties learning to a test run: the memory is then learnt again for each run, with the
-    radius measured before learning (against the uniform hard locations, or, with reallocation,
-    against the data's own addresses, where the locations will be put).
+    against the hard locations that exist (`memory.calibration = "start"`, the paper's rule); or,
+    with "causal", a quantile of the closest distances of every frame read so far (`RunningNoise`).
+    Learning radius: `memory.learn_radius` (0 by default, each datum gets `copies` locations of its
+    own). Only `learn_radius = "read"` with a dynamic radius ties learning to a test run: the
+    memory is then learnt again for each run, with the radius measured before learning (against
+    the uniform hard locations, or, with reallocation, against the data's own addresses, where the
+    locations will be put).
     """
 
     def __init__(self, case: Case, codec: Codec, data: np.ndarray, cues: np.ndarray | None = None) -> None:
@@ -100,6 +130,10 @@ class CaseMemory:
         m = case.memory
         self.per_run = m.learn_radius == "read" and m.radius == "dynamic"
         self._learnt: SDM | None = None
+        # The causal calibration's reads so far (None: the radius is fixed, or set from each run's
+        # first frames as the paper did). The recipe check keeps it to drives without
+        # learn_radius "read", which learn once.
+        self.running = RunningNoise(m.radius_factor) if m.calibration == "causal" and m.radius == "dynamic" else None
         if not self.per_run:
             fixed = 0.0 if m.radius == "dynamic" else float(m.radius)
             learn = None if m.learn_radius == "read" else float(m.learn_radius)
@@ -111,12 +145,19 @@ class CaseMemory:
         return memory
 
     def for_run(self, test: np.ndarray) -> tuple[SDM, float, float | None]:
-        """(memory, reading radius, noise level or None) for one test run's items."""
+        """(memory, reading radius, noise level or None) for one test run's items.
+
+        With `memory.calibration = "causal"` (drives only) the calibration frames join the
+        case's running distribution (`self.running`), which gives the radius; each later read
+        adds its own closest distance (`MemoryReader.read` in drive.py)."""
         m = self.case.memory
         calibration = test[: m.calibration_frames]
         if self._learnt is not None:
             if m.radius != "dynamic":
                 return self._learnt, float(m.radius), None
+            if self.running is not None:
+                self.running.add(self._learnt, self._learnt.distances_many(calibration).min(axis=1))
+                return self._learnt, self._learnt.radius, self.running.noise
             noise = noise_level(self._learnt, calibration)
             self._learnt.radius = m.radius_factor * noise
             return self._learnt, self._learnt.radius, noise

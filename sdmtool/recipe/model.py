@@ -61,6 +61,11 @@ class OverrideSpec(_Strict):
 class LayoutSpec(_Strict):
     preset: Literal["navigation", "manipulation"] | None = None
     image_size: tuple[int, int] = Field((80, 64), description="width x height of the navigation image")
+    patch_normalise: int = Field(
+        0, ge=0, le=64,
+        description="navigation: the image addresses the memory patch-normalised (each patch x patch block to zero mean and unit "
+        "variance, as SeqSLAM's frames, then 128 + 40 grey levels per sd): light's level and contrast taken out (0: the frames as stored)",
+    )
     fields: list[FieldSpec] | None = None
     joints: list[str] | None = Field(
         None, description="manipulation preset: the dataset's joint names, in item order (fields j1..jN); filled in from the dataset"
@@ -74,6 +79,8 @@ class LayoutSpec(_Strict):
     def _preset_or_fields(self) -> LayoutSpec:
         if (self.preset is None) == (self.fields is None):
             raise ValueError("give exactly one of 'preset' or 'fields'")
+        if self.patch_normalise and self.preset != "navigation":
+            raise ValueError("'patch_normalise' applies to the navigation preset only")
         if self.preset != "manipulation" and (self.joints is not None or self.pose is not None):
             raise ValueError("'joints' and 'pose' apply to the manipulation preset only")
         if self.joints is not None and (not self.joints or len(set(self.joints)) != len(self.joints)):
@@ -92,10 +99,11 @@ class MemorySpec(_Strict):
     )
     placement: Literal["reallocation", "uniform"] = "reallocation"
     copies: int = Field(1, ge=1, le=1000)
-    radius: float | Literal["dynamic"] = Field("dynamic", description="reading radius: a number, or dynamic = radius_factor x the noise measured after learning on each test run's first calibration_frames frames")
+    radius: float | Literal["dynamic"] = Field("dynamic", description="reading radius: a number, or dynamic = radius_factor x the noise measured after learning on each test run's first calibration_frames frames (memory.calibration = \"start\") or on every frame read so far (\"causal\")")
     learn_radius: float | Literal["read"] = Field(0.0, description="writing: an existing location within this distance holds the datum (0: each datum gets `copies` locations of its own; \"read\": the reading radius, Ratitch and Precup's sharing)")
     radius_factor: float = Field(1.2, gt=0)
     calibration_frames: int = Field(5, ge=1)
+    calibration: Literal["start", "causal"] = Field("start", description="the dynamic radius: how the noise is measured. start: the paper's rule, the mean distance of each test run's first calibration_frames frames to their closest hard location; frames that coincide with learnt views make it the sensor's noise alone, and in the paper testbed 89 to 95 % of the autonomous grabs then fall back to the nearest location. causal (navigation-autonomous and navigation-closed-loop): the 90th percentile of the closest distances of every frame the case's drives have read so far (their calibration views, then each grab), the radius re-set after each read, so frames between and beside the learnt views count; in the paper testbed's autonomous runs 0 to 3.7 % fallbacks, at most half the memory activated per drive (docs/memory.md, \"The radius between views\")")
     alpha: float = Field(0.5, ge=0.0, le=1.0)
     n_locations: int | None = Field(None, ge=1)
     spread: float | None = Field(None, ge=0, description="distance of reallocated copies from their datum's address, in the memory's metric (default: 1 % of the largest possible address distance)")
@@ -272,6 +280,20 @@ class Case(_Strict):
                 raise ValueError(f"memory.storage {self.memory.storage!r} does not fit encoding {self.encoding.name!r}: expected {want} (or \"auto\")")
         return self
 
+    @model_validator(mode="after")
+    def _calibration_fits(self) -> Case:
+        # The causal radius moves from read to read: only the drive loop reads one frame at a time
+        # and re-sets it (experiments/drive.py); a replay or closed loop reads a run with one radius.
+        m = self.memory
+        if m.calibration == "causal":
+            if m.radius != "dynamic":
+                raise ValueError(f"memory.calibration: \"causal\" measures the noise of a dynamic radius, got radius = {m.radius!r}: expected radius = \"dynamic\" (or calibration = \"start\")")
+            if self.protocol.name not in DRIVE_PROTOCOLS:
+                raise ValueError(f"memory.calibration: \"causal\" re-sets the radius after each read of a drive; protocol {self.protocol.name!r} reads a run with one radius: expected protocol \"navigation-autonomous\" or \"navigation-closed-loop\" (or calibration = \"start\")")
+            if m.learn_radius == "read":
+                raise ValueError("memory.calibration: \"causal\" re-sets the reading radius after learning; learn_radius = \"read\" learns with the reading radius: expected a number for learn_radius (or calibration = \"start\")")
+        return self
+
     @property
     def storage(self) -> str:
         if self.memory.storage != "auto":
@@ -286,12 +308,17 @@ class Case(_Strict):
         canonical["memory"].pop("shards")  # sharding never changes a result: same case, same hash
         canonical["report"].pop("group_by")  # nor does how a report groups the cases
         canonical["report"].pop("paper")  # or whether it sets them beside the paper
+        if canonical["memory"]["calibration"] == "start":  # added since: the paper's rule, as before
+            canonical["memory"].pop("calibration")
         # Keys added since results were first hashed, at their defaults: the same case, the same hash.
         if canonical["truth"] is None:
             canonical.pop("truth")
         for key in ("baselines", "sequence"):
             if not canonical["protocol"][key]:
                 canonical["protocol"].pop(key)
+        layout = canonical.get("layout")
+        if layout is not None and not layout.get("patch_normalise"):
+            layout.pop("patch_normalise", None)
         text = json.dumps(canonical, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 

@@ -48,6 +48,9 @@ def _method_label(method: str, r: CaseResult) -> tuple[str, bool]:
     case = r.record["case"]
     encoding = case["encoding"]["name"]
     mode = PAPER_MODE.get(encoding, encoding)
+    patch = (case.get("layout") or {}).get("patch_normalise")
+    if patch:  # the memory's address, hence its reads and codes, are of patch-normalised frames
+        mode = f"{mode}, patch-normalised {patch}"
     if method in SDM_METHODS or method.startswith("sequence-"):
         copies = int(case["memory"]["copies"])
         name = METHOD_NAMES.get(method, f"SDM sequence read, {method.split('-')[-1]} frames")
