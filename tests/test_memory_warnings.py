@@ -363,3 +363,22 @@ def test_the_shipped_recipes_warn_only_where_the_memory_fails(tmp_path, monkeypa
     assert "warning: panda-1copy_encoding=arithmetic: 5 of 16 start position(s) did not reach the end" in stalled.output
     report = cli.invoke(main, ["report", "results/navigation", "--out", "rep", "--no-plots"])
     assert report.exit_code == 0 and "fell back" not in (tmp_path / "rep" / "table4.md").read_text()
+
+
+def test_a_closed_loop_read_from_the_closest_location_gets_no_radius_warning(tmp_path, data_dir):
+    # Radius 0: every closed-loop read of the arm falls back to the nearest location. Read "read",
+    # that is warned; read "closest", the read-out never uses the radius, and the metrics say so.
+    text = variants_text(
+        "arm",
+        arm_variant("summed", None, "radius = 0", CLOSED_LOOP),
+        arm_variant("closest", None, "radius = 0", f'{CLOSED_LOOP}, predict = "closest"'),
+        shared='[encoding]\nname = "nbc"',
+    )
+    recipe = write_recipe(tmp_path, data_dir, text, "arm.toml")
+    run = CliRunner().invoke(main, ["run", str(recipe), "--out", str(tmp_path / "r"), "-q", "-j", "1"])
+    assert run.exit_code == 0, run.output
+    by_case = {r.name: r.metrics for r in load_results([tmp_path / "r" / "arm"])}
+    assert by_case["summed"]["predict"] == "read" and by_case["closest"]["predict"] == "closest"
+    assert by_case["closest"]["frames_read_from_nearest"] > 0
+    assert any("fell back to the nearest location" in w for w in memory_warnings(by_case["summed"]))
+    assert not any("fell back" in w for w in memory_warnings(by_case["closest"]))

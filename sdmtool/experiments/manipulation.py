@@ -97,6 +97,7 @@ def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.n
     arrays["noisy_reading_distances"] = noisy
     metrics = {
         "domain": "manipulation",
+        "predict": case.protocol.predict,  # "closest" reads no radius: no radius warning then
         **summarise_distances(distances).to_dict(),
         "queries_requested": int(queries),
         "notes": queries_note(queries, len(predictions), "closed-loop predictions")
