@@ -204,13 +204,13 @@ class ProtocolSpec(_Strict):
     world_seed: int = Field(0, ge=0, description="drive: seed of the simulated arena the dataset was recorded in (`sdmtool simulate navigation --seed`)")
     testbed: Literal["arena", "paper"] = Field("arena", description="drive: the simulated testbed the dataset was recorded in (`sdmtool simulate navigation --testbed`)")
     theory: TheorySpec = Field(default_factory=TheorySpec, description="theory-activation: the checks at scale")
-    sequence: list[int] = Field(default_factory=list, description="navigation replay with a [truth]: lengths k of the memory's own sequence read (e.g. [10, 30]): each frame's k nearest locations vote for the places they hold, and the votes of the last k frames are summed along velocities 0.8 to 1.2 (Kanerva's k-fold memory; docs/memory.md, \"The sequence read\")")
+    sequence: list[int] = Field(default_factory=list, description="navigation replay with a [truth]: lengths k of the memory's own sequence read (e.g. [10, 30]): each frame's k nearest locations vote for the places they hold, and the votes of the last k frames are summed along velocities 0.8 to 1.2 (Kanerva's k-fold memory; docs/localisation.md, \"The sequence read\")")
     baselines: list[Literal["sad", "patch-sad", "seqslam-10", "seqslam-30", "code-nn"]] = Field(default_factory=list, description="navigation replay with a [truth]: the plain baselines scored on the same frames: nearest neighbour by SAD, by patch-normalised SAD, SeqSLAM (ds = 10, 30), and exact nearest neighbour on the memory's own codes")
 
 
 class TruthSpec(_Strict):
     """Navigation ground truth: which learnt frames show the place of each test frame
-    (docs/memory.md, "Ground truth and baselines")."""
+    (docs/localisation.md)."""
 
     source: Literal["poses", "alignment", "file", "dataset"] = Field(description="poses: the learnt frames within `metres` and `degrees` of the test frame's pose (the dataset's pose field); alignment: test frame i is learnt frame i (traversals recorded at the same places); file: a place-recognition ground-truth file (.npy rows of (query, [references]), a boolean matrix, or a CSV `query,references`); dataset: the test run's own truth field (a benchmark ingest)")
     metres: float = Field(0.2, gt=0, description="poses: largest distance between a test frame's pose and a true learnt frame's (m)")

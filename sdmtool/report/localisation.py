@@ -1,6 +1,6 @@
 """Place recognition beside every navigation result that has a ground truth: one table with the
 methods as rows (the SDM's reads per mode and copies, the plain baselines) and the field's metrics
-as columns, and a precision-recall figure per route (docs/memory.md, "Ground truth and baselines").
+as columns, and a precision-recall figure per route (docs/localisation.md).
 
 A baseline that does not depend on the memory (SAD, patch-normalised SAD, SeqSLAM) gives the same
 answer in every case of a route, so it is listed once per route; the nearest neighbour on the
