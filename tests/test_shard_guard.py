@@ -93,7 +93,10 @@ def test_the_example_fits_the_cluster_not_one_worker_and_runs_sharded(lizard, mo
     single = cli.invoke(main, ["run", recipe, "-q", "--out", "single", "-j", "1"])
     assert single.exit_code == 0, single.output
     assert _outcome(lizard / "sharded") == _outcome(lizard / "single")
-    assert "warning" not in sharded.output  # the memory does its job
+    # The radius does its job (no fallbacks, no crowding); a uniform memory's summed read may still
+    # blend a few views into an index never learnt, and says so (issue 36's warning).
+    warnings = [line for line in sharded.output.splitlines() if line.startswith("warning:")]
+    assert all("decoded an index the learning run does not have" in w for w in warnings), warnings
 
 
 def test_the_example_on_workers_too_small_even_together_is_refused_before_anything_starts(lizard, monkeypatch):

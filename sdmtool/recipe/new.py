@@ -21,7 +21,10 @@ equalisation is done at ingest, no recipe key does it); the recipe measures how 
 learning run's views are by SAD (how often a frame's nearest other frame is its neighbour, and
 how near the neighbour is against the rest), as stored, patch-normalised and (where the stored
 frames are not equalised) equalised, chooses `layout.patch_normalise` by it where the recipe
-model has that key, and says in its comments whether a new ingest would help.
+model has that key, and says in its comments whether a new ingest would help. Where the runs have
+poses, the truth decides instead: SAD nearest neighbour's recall@1 on up to 100 test frames, as
+stored against patch-normalised (a test run under another light can need what the learning run's
+views alone do not show).
 
 A manipulation closed loop presents learnt addresses one after the other, so its radius is
 measured on the learning run, per mode in that mode's metric: half the median distance between
@@ -57,6 +60,7 @@ DISTINCT_QUERIES = 64  # learning frames sampled for the distinctness of the vie
 DISTINCT_WORK = 500_000_000  # pixel differences per measure at most, unless 16 frames need more
 DISTINCT_MARGIN = 0.02  # a difference of the figures below this is no difference
 PATCH = 8  # patch normalisation's patch side, SeqSLAM's (and the patch-SAD baseline's)
+RECALL_QUERIES = 100  # test frames the truth-measured frame choice scores
 
 
 @dataclass(frozen=True)
@@ -168,8 +172,9 @@ def choose_runs(dataset: Dataset, learn: str | None, tests: list[str] | tuple[st
 def _navigation(dataset: Dataset, learn: str, tests: list[str], frames: dict[str, int], queries: int) -> tuple[list[str], list[str]]:
     height, width = dataset.outline().fields["image"][1]
     calibration = min(CALIBRATION_FRAMES, *(frames[t] for t in tests))
-    frame_lines, frame_keys, frame_note = _frame_comments(dataset, learn, width, height)
     truth_lines, truth_keys, truth_note = _truth(dataset, learn, tests)
+    tolerance = _pose_tolerance(truth_keys)
+    frame_lines, frame_keys, frame_note = _frame_comments(dataset, learn, width, height, tests, tolerance)
     scored = bool(truth_keys)
     sequence = max(1, min(SEQUENCE_FRAMES, *(frames[t] for t in tests)))
     protocol = [
@@ -286,6 +291,46 @@ def _truth(dataset: Dataset, learn: str, tests: list[str]) -> tuple[list[str], l
     return comment, [], f'Truth: none ({why}): recall cannot be scored; the recipe\'s comments say how to add a [truth] (e.g. source = "alignment").'
 
 
+def _pose_tolerance(truth_keys: list[str]) -> tuple[float, float] | None:
+    """(metres, degrees) of a poses [truth] the recipe writes; None for any other truth or none."""
+    if 'source = "poses"' not in truth_keys:
+        return None
+    values = dict(line.split(" = ") for line in truth_keys if line.startswith(("metres", "degrees")))
+    return float(values["metres"]), float(values["degrees"])
+
+
+def nearest_neighbour_recall(dataset: Dataset, learn: str, tests: list[str], tolerance: tuple[float, float],
+                             transform=None, queries: int = RECALL_QUERIES) -> tuple[float, int]:
+    """(recall@1, frames scored) of SAD nearest neighbour on up to `queries` test frames spread over
+    the test runs, right when the learnt frame found lies within `tolerance` (metres, degrees) of
+    the test frame's pose: the patch-SAD and SAD baselines' own figure, on a sample. `transform`
+    maps (n, H, W) frames before matching (None: as stored)."""
+    runs = {s.label: s for s in dataset.sequences}
+    learnt = runs[learn]
+    ref = np.ascontiguousarray(learnt.fields["image"])
+    ref = (transform(ref) if transform else ref).reshape(len(ref), -1).astype(np.int32)
+    ref_pose = np.asarray(learnt.fields["pose"], dtype=np.float64)
+
+    def true_places(pose: np.ndarray) -> np.ndarray:
+        dist = np.hypot(*(ref_pose[:, :2] - pose[:2]).T)
+        turn = np.abs((ref_pose[:, 5] - pose[5] + 180.0) % 360.0 - 180.0)
+        return (dist <= tolerance[0]) & (turn <= tolerance[1])
+
+    # Only frames with a true place count (a run of another route has none), as in the scoring.
+    pooled = [(t, k) for t in tests for k in range(len(runs[t]))
+              if true_places(np.asarray(runs[t].fields["pose"][k], dtype=np.float64)).any()]
+    if not pooled:
+        return 0.0, 0
+    picked = [pooled[i] for i in np.unique(np.linspace(0, len(pooled) - 1, min(queries, len(pooled))).round().astype(int))]
+    hits = 0
+    for t, k in picked:
+        frame = runs[t].fields["image"][k : k + 1]
+        cue = (transform(frame) if transform else frame).reshape(1, -1).astype(np.int32)
+        best = int(np.abs(ref - cue).sum(axis=1).argmin())
+        hits += bool(true_places(np.asarray(runs[t].fields["pose"][k], dtype=np.float64))[best])
+    return hits / len(picked), len(picked)
+
+
 def _median_spacing(run) -> float | None:
     """The median distance (m, x and y) between consecutive frames that moved; None if none did."""
     xy = np.asarray(run.fields["pose"], dtype=np.float64)[:, :2]
@@ -308,7 +353,8 @@ def _ceil_significant(value: float, digits: int = 2) -> float:
     return round(math.ceil(value / 10.0**exponent - 1e-9) * 10.0**exponent, max(0, -exponent))
 
 
-def _frame_comments(dataset: Dataset, learn: str, width: int, height: int) -> tuple[list[str], list[str], str]:
+def _frame_comments(dataset: Dataset, learn: str, width: int, height: int, tests: list[str] | None = None,
+                    tolerance: tuple[float, float] | None = None) -> tuple[list[str], list[str], str]:
     """What ingest did to the frames and how distinct the learning run's views are: as stored,
     patch-normalised (where the recipe model has `layout.patch_normalise`, the one preprocessing
     the recipe can choose) and equalised (where the stored frames are not equalised already); the
@@ -348,6 +394,19 @@ def _frame_comments(dataset: Dataset, learn: str, width: int, height: int) -> tu
         lines.append(f"#   patch-normalised ({PATCH}x{PATCH} patches, layout.patch_normalise = {PATCH}): {patched.describe()};")
         said.append(f"patch-normalised: {patched.describe()}")
     chosen = patched is not None and patched.better_than(stored)
+    measured = ""
+    if patched is not None and tolerance is not None and tests:
+        # Ground truth decides where there is one: a test run under another light may need
+        # patch normalisation that the learning run's views alone do not show.
+        plain, n = nearest_neighbour_recall(dataset, learn, tests, tolerance)
+        normed, _ = nearest_neighbour_recall(dataset, learn, tests, tolerance,
+                                             lambda f: preprocess.patch_normalised_grey(f, patch=PATCH))
+        if n:  # no test frame with a true place: the views' distinctness decides
+            chosen = normed > plain + DISTINCT_MARGIN
+            measured = (f"measured on {n} test frames against the poses: SAD nearest neighbour recall@1 {plain:.2f} as stored, "
+                        f"{normed:.2f} patch-normalised")
+            lines.append(f"# By ground truth, which decides here: {measured}.")
+            said.append(measured)
     if equalised:
         lines += ["#   equalised: the frames were equalised at ingest; unequalised ones are not in the dataset",
                   "#   (to compare, ingest again with --no-equalise and write the recipe again: it measures both)."]
@@ -365,7 +424,10 @@ def _frame_comments(dataset: Dataset, learn: str, width: int, height: int) -> tu
         else:
             equalise = f"{state}, and equalising would not make the views more distinct"
     if patched is not None:
-        verdict = "more distinct than as stored" if chosen else "not more distinct than as stored"
+        if measured:
+            verdict = "more often right by the truth" if chosen else "not more often right by the truth"
+        else:
+            verdict = "more distinct than as stored" if chosen else "not more distinct than as stored"
         lines.append(f"# Choice: patch_normalise = {PATCH if chosen else 0} (patch-normalised views {verdict}); {equalise}.")
         keys = [f"patch_normalise = {PATCH if chosen else 0}"]
         what = f"layout.patch_normalise = {PATCH if chosen else 0}"

@@ -1,0 +1,80 @@
+"""`recipe new` then `run`, with no edits, on navigation recordings of the kinds issue 36 lists, made
+by the simulator: a second traversal under other conditions, a test traversal at another speed
+(its frames between the learnt views), frames of another aspect, and a dataset with a run of
+another route. Each gives no warning, its default read localises at least as well as SAD nearest
+neighbour on the raw frames, and where the light changes its choice of patch normalisation, made
+by the ground truth, lets the memory's sequence read reach 0.9 of SeqSLAM's recall."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from sdmtool.cli import main
+from sdmtool.dataset import ingest
+from sdmtool.sim import conditions
+from sdmtool.sim.camera import Camera
+from sdmtool.sim.route_pairs import make_pair, write_pair
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "datasets" / "recordings"
+
+
+def _faster(out: Path) -> list[Path]:
+    # The learnt route retraced at 1.5 times the speed from half a view on: another frame rate.
+    pair = make_pair(2, "same")
+    spec = replace(conditions.same_spec("arena_fast"), speed_factor=1.5, start_m=0.023)
+    test = replace(pair.test, spec=spec, frames=35)
+    return write_pair(replace(pair, test=test, condition="fast"), out, Camera(width=120, height=96))[:2]
+
+
+def _wide(out: Path) -> list[Path]:
+    # A 2:1 camera (96 x 48): ingest's 80 x 64 changes the aspect and says so.
+    return write_pair(make_pair(3, "same"), out, Camera(width=96, height=48))[:2]
+
+
+CASES = {
+    "other": lambda out: [SHIPPED / "conditions" / "arena_learn.mcap", SHIPPED / "conditions" / "arena_other.mcap"],
+    "fast": _faster,
+    "wide": _wide,
+    "three": lambda out: [SHIPPED / "navigation" / "lizard_learn", SHIPPED / "navigation" / "lizard_repeat1.bag",
+                          SHIPPED / "navigation" / "lizard_other.mcap"],
+}
+
+
+@pytest.mark.parametrize("kind", list(CASES))
+def test_recipe_new_then_run_localises_with_no_misleading_warning(tmp_path, kind):
+    cli = CliRunner()
+    recordings = CASES[kind](tmp_path / "rec")
+    ingest([str(p) for p in recordings], kind="navigation", out=tmp_path / kind, image_topic="/camera/image_raw/compressed")
+    recipe = tmp_path / f"{kind}.toml"
+    made = cli.invoke(main, ["recipe", "new", "--dataset", str(tmp_path / kind), "--out", str(recipe)])
+    assert made.exit_code == 0, made.output
+    text = recipe.read_text()
+    run = cli.invoke(main, ["run", str(recipe), "--out", str(tmp_path / "results"), "-q"])
+    assert run.exit_code == 0, run.output
+    assert "warning:" not in run.output, run.output
+    records = [json.loads(p.read_text()) for p in sorted((tmp_path / "results" / kind).glob("*.json"))]
+    assert len(records) == 6  # three modes, 1 and 5 copies
+    for record in records:
+        methods = record["metrics"]["localisation"]["methods"]
+        recall = {name: m["recall@1"] for name, m in methods.items()}
+        # The default read is the closest location's; it never does worse than raw-pixel SAD.
+        assert record["case"]["protocol"]["predict"] == "closest"
+        assert recall["sdm"] >= recall["sad"] - 0.03, (record["case"]["name"], recall)
+        if kind == "other":
+            assert recall["sequence-10"] >= 0.9 * recall["seqslam-10"], (record["case"]["name"], recall)
+            assert recall["sdm"] > recall["sad"] + 0.1
+    if kind == "other":  # another light: the truth chose patch-normalised addresses
+        assert "patch_normalise = 8" in text and "By ground truth" in text
+    else:
+        assert "patch_normalise = 0" in text
+    if kind == "three":  # a run of another route: said, and its frames have no true place
+        assert "every run but the learning run is a test run (2 here)" in made.output
+        assert all(r["metrics"]["localisation"]["methods"]["sdm"]["n_with_truth"] == 55 for r in records)
+    if kind == "wide":
+        assert "ingest again with --size 80x40" in text
