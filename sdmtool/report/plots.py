@@ -23,6 +23,7 @@ from sdmtool.results.files import CaseResult  # noqa: E402
 
 _PDF_METADATA = {"CreationDate": None, "ModDate": None, "Producer": None}
 _PNG_METADATA = {"Software": None}
+_DPI = 120
 
 
 def _mode(result: CaseResult) -> str:
@@ -115,11 +116,27 @@ def plot_convergence(ax, starts: dict[str, np.ndarray], trajectory_length: int, 
 def save_figure(fig, stem: Path) -> list[Path]:
     """PNG and PDF with fixed metadata (identical bytes on rerun), written atomically. Every figure
     is laid out by constrained layout, which keeps titles and legends inside it, so no tight
-    bounding box is needed: that would draw each figure once more per format (a third of a report's time)."""
+    bounding box is needed: that would draw each figure once more per format (a third of a report's time).
+
+    Left to savefig, a figure with a layout engine is drawn twice per format: once, rendering
+    nothing, only to run the engine, then for real. For the PNG the engine is run here, at the
+    PNG's resolution as savefig would, and the figure drawn once: the same bytes in about a
+    tenth less of the figures' time. The PDF is laid out by savefig at its own 72 dpi as before
+    (with the PNG's layout its text would move, and an equal-aspect grid's titles clip)."""
+    engine = fig.get_layout_engine()
     written = []
     for fmt, metadata in (("png", _PNG_METADATA), ("pdf", _PDF_METADATA)):
+        if engine is not None and fmt == "png":
+            dpi = fig.dpi
+            fig.set_dpi(_DPI)
+            engine.execute(fig)
+            fig.set_dpi(dpi)
+            with matplotlib.rc_context({"figure.autolayout": False, "figure.constrained_layout.use": False}):
+                fig.set_layout_engine(None)  # none: savefig draws once, in the positions just computed
+        elif engine is not None:
+            fig.set_layout_engine(engine)
         buffer = io.BytesIO()
-        fig.savefig(buffer, format=fmt, dpi=120, metadata=metadata)
+        fig.savefig(buffer, format=fmt, dpi=_DPI, metadata=metadata)
         path = stem.with_suffix(f".{fmt}")
         atomic_write_bytes(path, buffer.getvalue())
         written.append(path)

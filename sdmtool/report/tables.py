@@ -53,7 +53,7 @@ def results_table(results: list[CaseResult]) -> pd.DataFrame:
                 "reads_from_nearest": m.get("frames_read_from_nearest"),
                 "did_not_finish": m.get("did_not_finish"),
                 "starts_reached_end": _starts_text(m),
-                "notes": " ".join([*case_notes(m), *_arm_note(case, m)]),
+                "notes": (*case_notes(m), *_arm_note(case, m)),  # one bullet each (_render_table4); cells: _note_cells
                 # What the findings' margins resample: the distance queries and the runs' errors.
                 "reads": r.arrays().get("query_distances"),
                 "errors_per_run": m.get("errors_per_run"),
@@ -161,6 +161,13 @@ def noisy_readings_table(results: list[CaseResult]) -> pd.DataFrame:
     return pd.DataFrame(rows).sort_values(["recipe", "copies", "mode"], key=_sort_key).reset_index(drop=True) if rows else pd.DataFrame()
 
 
+# The 8-bit optimised ordering is a seeded 3,000-step hill climb (encoding.codes.optimised_table(8)),
+# compiled by numba: loading numba and the compiled climb took 1.1 s of a 6-case report's 5.9 s, for a
+# count no result changes. The report prints the count that climb gives;
+# tests/test_report_speed.py runs the climb and holds this number to it.
+OPTIMISED_8BIT_TRANSITIONS = 9227
+
+
 def transitions_table() -> pd.DataFrame:
     """Undesirable transitions (paper Table I definition) of each integer code, for 3- and 8-bit values.
 
@@ -172,7 +179,8 @@ def transitions_table() -> pd.DataFrame:
     for bits in (3, 8):
         for code in TABLE_CODES:
             paper = 9 if (code, bits) == ("nbc", 3) else None
-            rows.append({"code": code, "bits": bits, "undesirable_transitions": table_one(code, bits)[1], "paper": paper})
+            count = OPTIMISED_8BIT_TRANSITIONS if (code, bits) == ("optimised", 8) else table_one(code, bits)[1]
+            rows.append({"code": code, "bits": bits, "undesirable_transitions": count, "paper": paper})
     return pd.DataFrame(rows)
 
 
@@ -197,7 +205,7 @@ def write_tables(ours: pd.DataFrame, out_dir: Path, formats: list[str], extra: d
 
     # A recipe of the user's own route (report.paper = false) gets its own figures, never the
     # paper's Table IV, findings or agreement, which describe another robot's route.
-    own = ours[~ours["paper"]].drop(columns=["paper", "reads", "errors_per_run"])
+    own = _note_cells(ours[~ours["paper"]].drop(columns=["paper", "reads", "errors_per_run"]))
     ours = ours[ours["paper"]].drop(columns="paper").reset_index(drop=True)
     # Its table keeps a name of its own, never the paper's "table4".
     tables = [("results" if stem == "table4" else stem, rows.drop(columns="table"), _render_plain)
@@ -286,9 +294,14 @@ _HEADERS = {
 }
 
 
+def _note_cells(frame: pd.DataFrame) -> pd.DataFrame:
+    """The frame with each row's notes in one table cell, separated by "; "."""
+    return frame.assign(notes=frame["notes"].map("; ".join)) if "notes" in frame else frame
+
+
 def _render_table4(frame: pd.DataFrame, fmt: str) -> str:
     if fmt == "csv":
-        return frame.to_csv(index=False, float_format="%.6g")
+        return _note_cells(frame).to_csv(index=False, float_format="%.6g")
     header = ["Recipe", "Domain", "Mode", "Copies"] + [_HEADERS[m] + " (ours / paper)" for m in METRICS] + ["Radius (ours / paper)", "Vector bits (ours / paper)", "Hard locations", "Reads from nearest", "Did not reach the end", "Starts that reached the end", "Paper's findings hold"]
     body = []
     for _, row in frame.iterrows():
@@ -301,8 +314,15 @@ def _render_table4(frame: pd.DataFrame, fmt: str) -> str:
         body.append(cells)
     if fmt != "md":
         return pd.DataFrame(body, columns=header).to_latex(index=False)
-    notes = [f"- {row['recipe']} {row['domain']} {row['mode']} {row['copies']}: {row['notes']}" for _, row in frame.iterrows() if row["notes"]]
+    notes = [_note_bullets(f"{row['recipe']} {row['domain']} {row['mode']} {row['copies']}", row["notes"]) for _, row in frame.iterrows() if row["notes"]]
     return _markdown(header, body) + ("\nNotes:\n\n" + "\n".join(notes) + "\n" if notes else "")
+
+
+def _note_bullets(row: str, notes: tuple[str, ...]) -> str:
+    """A row's notes, one bullet each: on the row's own line where it has one, else beneath it."""
+    if len(notes) == 1:
+        return f"- {row}: {notes[0]}"
+    return "\n".join([f"- {row}:", *(f"  - {note}" for note in notes)])
 
 
 def _num(value) -> str:
