@@ -52,16 +52,22 @@ COND := $(REC)/conditions
 ARM := $(REC)/manipulation
 PANDA := $(REC)/panda
 PANDA_JOINTS := panda_joint1,panda_joint2,panda_joint3,panda_joint4,panda_joint5,panda_joint6,panda_joint7
-# The reports: `main` is reports/ itself, of MAIN_RECIPES; each other one is reports/<recipe>/.
+# The reports: `main` is reports/ itself, of MAIN_RECIPES; each other one is reports/<recipe>/
+# (both built in STAGE first, below).
 # Recipes and reports run side by side, one lane per core, each report as soon as its recipes are
 # done (a make graph over the stamps in results/.made): each is its own seeded process, so the
 # lanes change no figure. Started longest first (recipe and report together), so the lanes
 # finish together. Their numba threads share the cores: passive OpenMP threads sleep instead of
 # spinning while the other lane's process needs the core.
 MAIN_RECIPES := table4 table4_arena replay robustness
-REPORTS := drive main table4_calibrated baselines family step_backs manipulation_spread panda encodings panda_closest radius theory manipulation navigation
+REPORTS := drive main table4_calibrated baselines arm_baselines family step_backs manipulation_spread panda encodings panda_closest radius theory manipulation navigation
 REPRODUCE_JOBS ?= $(shell nproc 2>/dev/null || getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
 MADE := results/.made
+# The reports are built in STAGE (.reproduce/reports) and swapped in whole at the end, keeping
+# reports/README.md: a run stopped part way (a failed recipe, a timeout, Ctrl-C) leaves reports/ as
+# it was, and the next run starts STAGE afresh. The swap is two renames with the signals ignored.
+STAGE_ROOT := .reproduce
+STAGE := $(STAGE_ROOT)/reports
 
 reproduce: venv
 	@cd $(REC) && sha256sum --check --quiet ../recordings.sha256 2>/dev/null || { \
@@ -80,10 +86,14 @@ reproduce: venv
 	  --kind manipulation --out datasets/pa10 --force
 	$(SDM) ingest $(PANDA)/panda_learn $(PANDA)/panda_noisy.bag $(PANDA)/panda_starts_near.bag $(PANDA)/panda_starts_far \
 	  --kind manipulation --joints $(PANDA_JOINTS) --out datasets/panda --force
-	rm -rf results; find reports -mindepth 1 -maxdepth 1 ! -name README.md -exec rm -rf {} +
-	mkdir -p $(MADE)
+	rm -rf results $(STAGE_ROOT)
+	mkdir -p $(MADE) $(STAGE)
 	OMP_WAIT_POLICY=PASSIVE $(MAKE) --no-print-directory -j $(REPRODUCE_JOBS) \
 	  $(addprefix $(MADE)/report-,$(REPORTS))
+	trap '' HUP INT TERM; set -e; \
+	  if [ -e reports/README.md ]; then cp -p reports/README.md $(STAGE)/README.md; fi; \
+	  if [ -d reports ]; then mv reports $(STAGE_ROOT)/previous; fi; \
+	  mv $(STAGE) reports || { mv $(STAGE_ROOT)/previous reports; exit 1; }; rm -rf $(STAGE_ROOT)
 
 .PRECIOUS: $(MADE)/run-%
 $(MADE)/run-%:
@@ -91,11 +101,11 @@ $(MADE)/run-%:
 	touch $@
 
 $(MADE)/report-main: $(addprefix $(MADE)/run-,$(MAIN_RECIPES))
-	$(SDM) report $(addprefix results/,$(MAIN_RECIPES)) --out reports --format md,csv,tex
+	$(SDM) report $(addprefix results/,$(MAIN_RECIPES)) --out $(STAGE) --format md,csv,tex
 	touch $@
 
 $(MADE)/report-%: $(MADE)/run-%
-	$(SDM) report results/$* --out reports/$* --format md,csv
+	$(SDM) report results/$* --out $(STAGE)/$* --format md,csv
 	touch $@
 
 # A deliberate upgrade (datasets/README.md): resolve the newest versions pyproject.toml allows in a
@@ -140,5 +150,5 @@ calibrate-check: venv
 	$(PY) -m sdmtool.calibration.simulator --testbed paper --check
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .hypothesis results datasets/lizard datasets/lizard_paper datasets/pa10 datasets/panda
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .hypothesis results datasets/lizard datasets/lizard_paper datasets/pa10 datasets/panda datasets/conditions .reproduce
 	find . -name __pycache__ -type d -prune -exec rm -rf {} +

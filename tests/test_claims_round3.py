@@ -125,7 +125,7 @@ def crowded_case() -> dict:
     return {"domain": "navigation", "radius": 12.0, "frames_read_from_nearest": 0, "runs": runs, "notes": []}
 
 
-WORST = "radius 16 activates 9 of 10 hard locations on average on run t3 (90 %, more than half): every read blends most of the memory"
+WORST = "radius 16 on run t3 activates 9 of 10 hard locations on average (90 %, more than half): every read blends most of the memory"
 
 
 def test_the_crowding_warning_quotes_the_worst_run():

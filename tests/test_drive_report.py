@@ -26,7 +26,7 @@ def drive_case(stops: list[str]) -> CaseResult:
         "domain": "navigation-drive", "drives": len(runs), "reached_goal": reached, "success_rate": reached / len(runs),
         "success_ci95": [0.3, 0.9], "steps_vs_route": 1.0, "mean_path_distance_cm": 1.0, "max_path_distance_cm": 3.0,
         "final_distance_to_goal_cm": 2.0, "errors": 0.25, "turns": 1.0, "frames_read_from_nearest": 0, "mean_activated": 2.0,
-        "collisions": 0, "stops": {s: stops.count(s) for s in STOPPED}, "radius": 5.0, "motion_source": "pose-change",
+        "collisions": 0, "stops": {s: stops.count(s) for s in STOPPED}, "radius": 5.0,
         "predict": "read", "route_views": 10, "hard_locations": 40,
         "start_sets": [{"name": "route", "drives": 2, "reached_goal": 2, "lateral_m": 0, "along_m": 0, "heading_deg": 0},
                        {"name": "far", "drives": 2, "reached_goal": reached - 2, "lateral_m": 0.05, "along_m": 0, "heading_deg": 0}],

@@ -335,9 +335,9 @@ def test_recipe_refuses_a_spread_beyond_the_selected_coordinates(tmp_path):
 
 
 def test_recipe_refuses_karlsson_without_whole_masks(tmp_path):
-    assert 'expected placement "uniform", got \'reallocation\'' in str(refused(tmp_path, "nbc", "karlsson"))
+    assert "expected placement 'uniform', got 'reallocation'" in str(refused(tmp_path, "nbc", "karlsson"))
     error = refused(tmp_path, "nbc", "karlsson", 'placement = "uniform"\nn_locations = 1000')
-    assert error.exit_code == 2 and "n_locations a multiple of 1024, got 1000" in str(error)
+    assert error.exit_code == 2 and "n_locations a positive multiple of 1024, got 1000" in str(error)
 
 
 def test_family_benchmark_times_every_design_on_every_path(monkeypatch, capsys):

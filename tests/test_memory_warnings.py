@@ -51,14 +51,14 @@ def navigation(fallbacks: int, activated: float = 3.0, locations: int = 10) -> d
 def test_the_fallback_warning_fires_above_a_fifth_of_the_reads():
     assert memory_warnings(navigation(20)) == []  # 20 of 100 reads: exactly the limit
     assert memory_warnings(navigation(21)) == [
-        "21 of 100 reads (21 %) found no location holding data within radius 12 and fell back to the nearest location: "
+        "21 of 100 reads (21 %) found no location holding data within radius 12 (mean over runs) and fell back to the nearest location: "
         "those reads are the nearest location's alone, not a read within the radius"]
 
 
 def test_the_activation_warning_fires_above_half_the_locations():
     assert memory_warnings(navigation(0, activated=5.0)) == []
     assert memory_warnings(navigation(0, activated=5.5)) == [
-        "radius 12 activates 6 of 10 hard locations on average on run t1 (55 %, more than half): every read blends most of the memory"]
+        "radius 12 on run t1 activates 6 of 10 hard locations on average (55 %, more than half): every read blends most of the memory"]
 
 
 def test_autonomous_runs_share_the_cases_memory_size():
@@ -67,7 +67,7 @@ def test_autonomous_runs_share_the_cases_memory_size():
             {"drive": "route-1", "frames": 50, "mean_activated": 1.0, "radius": 12.0}]
     metrics = {"domain": "navigation", "radius": 12.0, "hard_locations": 10, "frames_read_from_nearest": 0, "runs": runs}
     assert memory_warnings(metrics) == [
-        "radius 12 activates 6 of 10 hard locations on average on run route-0 (55 %, more than half): every read blends most of the memory"]
+        "radius 12 on run route-0 activates 6 of 10 hard locations on average (55 %, more than half): every read blends most of the memory"]
 
 
 def test_a_stalled_closed_loop_is_named():
@@ -144,7 +144,7 @@ def with_truth(read: float | None, closest: float | None, tolerance: int = 0) ->
     return metrics
 
 
-CROWDED = "radius 12 activates 9 of 10 hard locations on average on run t1 (90 %, more than half): every read blends most of the memory"
+CROWDED = "radius 12 on run t1 activates 9 of 10 hard locations on average (90 %, more than half): every read blends most of the memory"
 
 
 def test_no_radius_warning_where_the_read_out_is_the_closest_location():

@@ -589,7 +589,6 @@ def drive_summary(drives: list[dict], case: Case, codec: Codec, route: LearntRou
         "stops": {reason: sum(d["stop"] == reason for d in drives) for reason in STOP_REASONS},
         "radius": mean("radius"),
         "radius_kind": "dynamic" if case.memory.radius == "dynamic" else "fixed",
-        "motion_source": case.protocol.motion,
         "predict": case.protocol.predict,
         "route_views": len(route.poses),
         "vector_bits": vector_bits(codec),

@@ -57,18 +57,32 @@ def design_problem(design: str, k: int | None, storage: str, address_width: int,
     return None
 
 
-def karlsson_problem(k: int, placement: str, n_locations: int | None) -> str | None:
-    """Why Karlsson's design cannot be laid out so, or None: its masks fix its locations."""
+def karlsson_problem(k: int, placement: str, n_locations: int | None,
+                     subject: str = "memory activation 'karlsson'") -> str | None:
+    """Why Karlsson's design cannot be laid out so, or None: its masks fix its locations. The one
+    check, for the memory and for the recipe model (`subject` names the design as each says it)."""
     if k > KARLSSON_MAX_K:
-        return (f"memory activation 'karlsson' has 2^activation_k locations per mask: expected "
-                f"activation_k <= {KARLSSON_MAX_K}, got {k}.")
+        return (f"{subject} has {power_of_two(k)} locations per mask: expected "
+                f"activation_k <= {KARLSSON_MAX_K} ({power_of_two(KARLSSON_MAX_K)} locations), got {k}.")
     if placement != "uniform":
-        return ("memory activation 'karlsson' fixes its locations by its random masks (every "
+        return (f"{subject} fixes its locations by its random masks (every "
                 f"value of each mask): expected placement 'uniform', got {placement!r}.")
     if n_locations is not None and (n_locations < 2 ** k or n_locations % 2 ** k):
-        return (f"memory activation 'karlsson' has 2^{k} = {2 ** k} locations per mask: expected "
+        return (f"{subject} has {power_of_two(k)} locations per mask: expected "
                 f"n_locations a positive multiple of {2 ** k}, got {n_locations}.")
     return None
+
+
+def power_of_two(k: int) -> str:
+    """2^k for a message: in full up to 2^KARLSSON_MAX_K ("2^10 = 1024"), else rounded ("2^40
+    (about 1.1e12)"), never a number of dozens of digits."""
+    if k <= KARLSSON_MAX_K:
+        return f"2^{k} = {2 ** k}"
+    exponent, fraction = divmod(k * math.log10(2), 1)  # no float 2^k: it overflows past 2^1023
+    mantissa = round(10 ** fraction, 1)
+    if mantissa >= 10:
+        mantissa, exponent = mantissa / 10, exponent + 1
+    return f"2^{k} (about {mantissa:.1f}e{int(exponent)})"
 
 
 def resolved_k(design: str, k: int | None) -> int | None:

@@ -3,13 +3,13 @@
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterable, Iterator
 from typing import Any
 
 import pandas as pd
 
 from sdmtool.recipe.model import dotted_value
+from sdmtool.results.order import natural_key
 
 
 def report_label(case: dict[str, Any]) -> str:
@@ -21,12 +21,6 @@ def report_label(case: dict[str, Any]) -> str:
     if isinstance(value, float) and value.is_integer():
         value = int(value)
     return f"{case['recipe']}, {key.rsplit('.', 1)[-1]} {value}"
-
-
-def natural_key(label: str) -> tuple:
-    """Sort key that orders the numbers in a label by value: spread 5 before spread 10."""
-    return tuple((0, float(part), "") if re.fullmatch(r"\d+(\.\d+)?", part) else (1, 0.0, part)
-                 for part in re.split(r"(\d+(?:\.\d+)?)", label))
 
 
 def in_natural_order(labels: Iterable[str]) -> list[str]:

@@ -57,14 +57,14 @@ def memory_warnings(metrics: dict[str, Any]) -> list[str]:
     if domain == "navigation":
         reads = sum(r["frames"] for r in runs)
         # A replayed test run records its own memory's size; an autonomous run shares the case's.
-        activation = [(r["mean_activated"], r.get("hard_locations", metrics.get("hard_locations")), r["radius"],
-                       f" on run {_name(r)}") for r in runs if "mean_activated" in r]
+        activation = [(r["mean_activated"], r.get("hard_locations", metrics.get("hard_locations")),
+                       f"radius {r['radius']:.4g} on run {_name(r)}") for r in runs if "mean_activated" in r]
     elif domain == "manipulation":
         reads = sum(r["steps"] for r in runs)
         activation = []  # the closed loop does not record how many locations each read activated
     elif domain == "navigation-drive":
         reads = sum(r["frames"] for r in runs)
-        activation = [(metrics["mean_activated"], metrics["hard_locations"], metrics["radius"], "")] if "mean_activated" in metrics else []
+        activation = [(metrics["mean_activated"], metrics["hard_locations"], _case_radius(metrics))] if "mean_activated" in metrics else []
     else:
         return []
     found = _radius(metrics, reads, activation) if metrics.get("predict", "read") != "closest" else []
@@ -77,19 +77,27 @@ def _name(run: dict) -> str:
     return str(run["run"] if "run" in run else run["drive"])
 
 
+def _case_radius(metrics: dict[str, Any]) -> str:
+    """The case's radius as the run summary's column has it: the mean of its runs' radii, said so
+    where they differ (a dynamic radius is set per run); a warning about one run names that run's."""
+    radii = {r["radius"] for r in metrics.get("runs", []) if "radius" in r}
+    return f"radius {metrics['radius']:.4g}" + (" (mean over runs)" if len(radii) > 1 else "")
+
+
 def _radius(metrics: dict[str, Any], reads: int, activation: list[tuple]) -> list[str]:
-    """The radius warnings, then the advice measured on this run where there is any."""
+    """The radius warnings, then the advice measured on this run where there is any. Each names its
+    radius: the case's (the mean over runs, as in the run summary) or one run's ("on run X")."""
     found = []
     fallbacks = int(metrics.get("frames_read_from_nearest") or 0)
     if reads and fallbacks / reads > FALLBACK_LIMIT:
         # Says what happened, not which way to move the radius: a larger one was measured to hurt.
         found.append(f"{fallbacks} of {reads} reads ({100 * fallbacks / reads:.0f} %) found no location holding data within "
-                     f"radius {metrics['radius']:.4g} and fell back to the nearest location: those reads are the nearest "
+                     f"{_case_radius(metrics)} and fell back to the nearest location: those reads are the nearest "
                      f"location's alone, not a read within the radius")
     crowded = [entry for entry in activation if entry[1] and entry[0] / entry[1] > ACTIVATION_LIMIT]
     if crowded:
-        a, n, radius, where = max(crowded, key=lambda entry: entry[0] / entry[1])  # the worst run
-        found.append(f"radius {radius:.4g} activates {a:.0f} of {n:.0f} hard locations on average{where} "
+        a, n, named = max(crowded, key=lambda entry: entry[0] / entry[1])  # the worst run
+        found.append(f"{named} activates {a:.0f} of {n:.0f} hard locations on average "
                      f"({100 * a / n:.0f} %, more than half): every read blends most of the memory")
     if found:
         found += _measured_advice(metrics)

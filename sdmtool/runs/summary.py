@@ -7,9 +7,13 @@ from typing import Any
 
 from sdmtool.results.files import finished_digest, load_results
 from sdmtool.results.memory_warnings import memory_warnings
+from sdmtool.results.order import natural_key
 
 _COLUMNS = ("dist_closest", "dist_second", "inc_second_pct", "dist_mean_all", "inc_mean_pct", "errors", "radius", "vector_bits", "hard_locations", "frames_read_from_nearest")
 _DRIVE_COLUMNS = ("drives", "reached_goal", "success_rate", "errors", "mean_path_distance_cm", "collisions", "radius", "frames_read_from_nearest")
+# A case's radius is the mean of its runs' radii (a dynamic radius is set per run); a warning
+# names a run's own radius ("radius X on run Y", memory_warnings.py).
+_HEADERS = {"radius": "radius (mean over runs)"}
 
 
 def summary_rows(planned: list) -> tuple[list[dict[str, Any]], list[str]]:
@@ -17,12 +21,13 @@ def summary_rows(planned: list) -> tuple[list[dict[str, Any]], list[str]]:
     and the lines to print after the table: `note: case: text` (the experiment's notes) and
     `warning: case: text` (memory_warnings.py). A case with either is marked `!` in the `warn`
     column, and a manipulation case says how many of its loops reached the end, so a loop that
-    stalled (no errors, a small distance) never reads as the best result."""
+    stalled (no errors, a small distance) never reads as the best result. Cases are listed as the
+    report lists them, numbers by value ("spread=3" before "spread=10")."""
     paths = [p.path for p in planned if finished_digest(p.path) == p.digest]
     if not paths:
         return [], []
     rows, warnings = [], []
-    for r in load_results(paths):
+    for r in sorted(load_results(paths), key=lambda r: natural_key(r.name)):
         m = r.metrics
         found = [f"note: {r.name}: {text}" for text in m.get("notes", [])]
         found += [f"warning: {r.name}: {text}" for text in memory_warnings(m)]
@@ -30,9 +35,9 @@ def summary_rows(planned: list) -> tuple[list[dict[str, Any]], list[str]]:
         if m.get("domain") == "theory":
             row = {"case": r.name, "worst_standard_errors": m["worst_standard_errors"], "within_3_se": m["within_3_se"]}
         elif m.get("domain") == "navigation-drive":
-            row = {"case": r.name, **{k: m.get(k) for k in _DRIVE_COLUMNS}}
+            row = {"case": r.name, **{_HEADERS.get(k, k): m.get(k) for k in _DRIVE_COLUMNS}}
         else:
-            row = {"case": r.name, **{k: m.get(k) for k in _COLUMNS}}
+            row = {"case": r.name, **{_HEADERS.get(k, k): m.get(k) for k in _COLUMNS}}
             if m.get("domain") == "manipulation":
                 row["reached_end"] = reached_end(m)
             if m.get("localisation"):  # with ground truth, step backs never stand alone as the accuracy
