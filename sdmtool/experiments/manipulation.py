@@ -63,6 +63,14 @@ def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.n
         fed_back.append(loop.pop("cues"))
         fed_index.append(arrays[f"predicted_index/{label}"][: len(fed_back[-1])])  # the index of each
         loops.append({"run": label, **loop})
+    # With protocol.arm_baselines: every loop's trajectory (its start, then the recalled joints)
+    # beside the baselines' from the same start (experiments/arm_baselines.py).
+    scored = bool(case.protocol.arm_baselines)
+    sdm_paths: list[tuple[str, str, np.ndarray, np.ndarray]] = []  # (run, start, start joints, path)
+    if scored:
+        for t, loop in zip(tests, loops, strict=True):
+            first = dataset.sequences[t].fields["joints"][0]
+            sdm_paths.append((loop["run"], loop["run"], first, _path(first, arrays[f"recalled_joints/{loop['run']}"])))
     convergence = []
     for s in starts:
         # Every frame of a start run is one start position (a perturbed or arbitrary arm pose).
@@ -71,7 +79,10 @@ def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.n
         start_loops = _closed_loops(memory, codec, list(test_items[s]), last_index, max_steps, case.protocol.predict)
         for k, loop in enumerate(start_loops):
             arrays[f"start_predicted_index/{label}#{k}"] = loop.pop("predicted")
-            loop.pop("joints")
+            recalled = loop.pop("joints")
+            if scored:
+                first = dataset.sequences[s].fields["joints"][k]
+                sdm_paths.append((label, f"{label}#{k}", first, _path(first, recalled)))
             loop.pop("cues")
             offset = np.abs(learnt_joints - start_joints[k]).max(axis=1)
             convergence.append(
@@ -82,6 +93,12 @@ def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.n
                     **loop,
                 }
             )
+
+    if scored:
+        learnt_demo = np.asarray(dataset.sequences[learn].fields["joints"], dtype=np.float64)
+        trajectory_baselines = _score_trajectories(case, learnt_demo, sdm_paths, arrays)
+        for record, row in zip([*loops, *convergence], trajectory_baselines["methods"]["sdm"]["per_start"], strict=True):
+            record["trajectory"] = {k: v for k, v in row.items() if k not in ("run", "start")}
 
     queries = case.protocol.queries
     predictions = np.concatenate(fed_back)
@@ -124,7 +141,41 @@ def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.n
         "starts_stalled": [c["start"] for c in convergence if not c["finished"]],
         "unit": _unit(codec),
     }
+    if scored:
+        metrics["trajectory_baselines"] = trajectory_baselines
     return metrics, arrays
+
+
+def _path(start: np.ndarray, recalled: np.ndarray) -> np.ndarray:
+    """A loop's joint trajectory: the start pose, then each recalled joint vector."""
+    return np.vstack([np.asarray(start, dtype=np.float64)[None], np.asarray(recalled, dtype=np.float64).reshape(-1, len(start))])
+
+
+def _score_trajectories(case: Case, learnt: np.ndarray, sdm_paths: list[tuple[str, str, np.ndarray, np.ndarray]],
+                        arrays: dict[str, np.ndarray]) -> dict:
+    """The SDM's loops and each baseline from the same starts, scored against the learnt (raw,
+    not decoded) trajectory: per start, per run (the test run, the near and the far starts) and
+    pooled. The first start of each run keeps its trajectories in `arrays` for the overlay figure."""
+    from sdmtool.experiments.arm_baselines import rollouts, summarise, trajectory_metrics
+
+    tolerance = case.protocol.end_tolerance_deg
+    starts = np.stack([first for _, _, first, _ in sdm_paths])
+    paths = {"sdm": [p for _, _, _, p in sdm_paths]}
+    for method in case.protocol.arm_baselines:
+        paths[method] = list(rollouts(method, learnt, starts, seed=case.protocol.seed))
+    kept = {run: start for run, start, _, _ in reversed(sdm_paths)}  # each run's first start
+    methods = {}
+    for method, trajectories in paths.items():
+        rows = []
+        for (run, start, _, _), path in zip(sdm_paths, trajectories, strict=True):
+            rows.append({"run": run, "start": start, **trajectory_metrics(path, learnt, tolerance=tolerance)})
+            if kept.get(run) == start:
+                arrays[f"trajectory/{method}/{start}"] = np.asarray(path, dtype=np.float32)
+        runs = list(dict.fromkeys(r["run"] for r in rows))
+        methods[method] = {"per_start": rows, "by_run": {run: summarise([r for r in rows if r["run"] == run]) for run in runs},
+                           "pooled": summarise(rows)}
+    return {"tolerance_deg": float(tolerance), "learnt_steps": int(len(learnt)), "baselines": list(case.protocol.arm_baselines),
+            "seed": int(case.protocol.seed), "methods": methods}
 
 
 def _closed_loops(memory, codec, first_cues: list[np.ndarray], last_index: int, max_steps: int,

@@ -13,6 +13,10 @@
   random should be enough to statistically retrieve the right datum with a 0.6 probability":
   the share of such cues from which iterated reading reaches the stored datum, per memory size,
   radius and number of stored items.
+- ``sequence``: the memory's k-fold sequence read (experiments/sequence_read.py: reallocated
+  copies, radius activation, place votes summed along velocity 1) on one route of random places,
+  its accuracy for each k against ``sequence_accuracy`` (Kanerva's noise model of one frame's
+  votes, summed over k frames); tolerance 0.01 + 3 standard errors.
 
 Kanerva's estimate, as used here: the read at x' (d bits from the stored x) sums, per bit, the
 stored ±1 of every item t weighted by n_t = |A(x') ∩ A(x_t)|, the locations both activate. The
@@ -28,6 +32,13 @@ import math
 
 import numpy as np
 
+from sdmtool.experiments.sequence_read import (
+    PlaceMemory,
+    frame_vote_pmfs,
+    separation,
+    sequence_accuracy,
+    sequence_scores,
+)
 from sdmtool.memory import SDM
 from sdmtool.memory.activation import (
     hamming_probability,
@@ -41,6 +52,9 @@ SE_TOLERANCE = 3.0          # activation checks: standard errors
 RECALL_TOLERANCE = 0.01     # recall checks: absolute bit-error share, on top of 3 standard errors
 PARTIAL_TARGET = 0.6        # the paper's retrieval probability
 CLOSE_SHARE = 0.01          # partial cue: "retrieved" = final read within 1 % of the bits
+SEQUENCE_TOLERANCE = 0.01   # sequence: absolute accuracy, on top of 3 standard errors
+# The k-fold memory's read is the velocity-1 line (sequence_read.py); the theory models no other.
+SEQUENCE_VELOCITIES = (1.0,)
 
 
 def binomial_cdf(r: int, n: int, p: float = 0.5) -> float:
@@ -297,8 +311,8 @@ def partial_cue_check(case: Case) -> list[dict]:
     return rows
 
 
-def _wilson(hits: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """The 95 % Wilson interval of a share."""
+def _wilson(hits: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95 % Wilson interval of a share (hits may be fractional: the sequence check's ties)."""
     if n == 0:
         return 0.0, 1.0
     p = hits / n
@@ -307,8 +321,70 @@ def _wilson(hits: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def _sequence_wins(scores: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Per read ending at place ``ends[i]`` (its right place), its share of a win: 1 / m when the
+    right place is among m places tied at the top score, else 0. Votes are whole numbers, so ties
+    are common; the theory breaks them at random, and this is that coin's expectation."""
+    rows = scores[ends]
+    top = rows.max(axis=1)
+    tied = (rows == top[:, None]).sum(axis=1)
+    return np.where(rows[np.arange(ends.size), ends] == top, 1.0 / tied, 0.0)
+
+
+def sequence_check(case: Case) -> list[dict]:
+    """The k-fold sequence read's accuracy for each k of theory.sequence_lengths against
+    ``sequence_accuracy``, on one route of theory.sequence_places random places.
+
+    The route is learnt once (reallocation, theory.sequence_copies copies
+    theory.sequence_spread bits from each address, radius activation). Each of
+    theory.sequence_runs replays flips theory.sequence_cue_bits fresh random bits of every frame;
+    its k-frame reads end every k places (windows that share no frame, so the reads of one k are
+    independent given the route: 1-frame reads are many, 30-frame ones fewer), offset by the run's
+    number so that the reads of all runs end at every place of the route. Every read has all k
+    terms of its right place in range; wrong places nearer the route's start than k have fewer (the
+    causal read leaves terms before the first place out), which can only lower their scores: at
+    most (k - 1) / places of the competitors."""
+    t, seed = case.protocol.theory, case.protocol.seed
+    lengths = sorted(set(t.sequence_lengths))
+    n = t.sequence_places
+    rng = np.random.default_rng([seed, 404])
+    places = rng.integers(0, 2, size=(n, t.sequence_width), dtype=np.uint8)
+    memory = PlaceMemory.build(places, copies=t.sequence_copies, spread=t.sequence_spread,
+                               radius=t.sequence_radius, seed=seed)
+    wins = np.zeros(len(lengths))
+    reads = np.zeros(len(lengths), dtype=np.int64)
+    for run in range(t.sequence_runs):
+        votes = memory.votes(_flip(rng, places, t.sequence_cue_bits), activation="memory")
+        for i, k in enumerate(lengths):
+            # the read scores every frame anyway: every k-th is free and shares no frame
+            ends = np.arange(k - 1 + run % k, n, k)
+            scores, _ = sequence_scores(votes, k, SEQUENCE_VELOCITIES)
+            wins[i] += _sequence_wins(scores, ends).sum()
+            reads[i] += ends.size
+    right, wrong = frame_vote_pmfs(t.sequence_width, t.sequence_radius, t.sequence_cue_bits,
+                                   t.sequence_spread, t.sequence_copies)
+    predicted = sequence_accuracy(lengths, right, wrong, n)
+    z = separation(lengths, right, wrong)
+    rows = []
+    for k, won, count, expected, sep in zip(lengths, wins, reads.tolist(), predicted, z, strict=True):
+        measured = float(won / count)
+        low, high = _wilson(float(won), count)  # hits may be shares of ties
+        # the floor keeps a prediction of 0 or 1 from asking for an exact match
+        stderr = math.sqrt(max(expected * (1 - expected), 1e-4) / count)
+        tolerance = SEQUENCE_TOLERANCE + 3 * stderr
+        rows.append({"length": k, "places": n, "width": t.sequence_width, "radius": t.sequence_radius,
+                     "cue_bits": t.sequence_cue_bits, "copies": t.sequence_copies,
+                     "spread": t.sequence_spread, "reads": count,
+                     "predicted_accuracy": float(expected), "measured_accuracy": measured,
+                     "measured_low": low, "measured_high": high, "standard_error": stderr,
+                     "standard_errors_apart": abs(measured - float(expected)) / stderr,
+                     "tolerance": tolerance, "separation_z": float(sep),
+                     "within_tolerance": bool(abs(measured - float(expected)) <= tolerance)})
+    return rows
+
+
 CHECKS = {"designs": designs_check, "recall-noise": recall_noise_check,
-          "capacity": capacity_check, "partial-cue": partial_cue_check}
+          "capacity": capacity_check, "partial-cue": partial_cue_check, "sequence": sequence_check}
 
 
 def run_theory(case: Case) -> tuple[dict, dict[str, np.ndarray]]:

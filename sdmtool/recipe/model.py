@@ -28,7 +28,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from sdmtool.errors import UsageError
-from sdmtool.memory.activation import KARLSSON_MAX_K
+from sdmtool.memory.activation import karlsson_problem
 from sdmtool.paper.reference import DEFAULT_K
 
 ENCODING_NAMES = ("nbc", "gray", "optimised", "sum-code", "arithmetic")
@@ -123,11 +123,10 @@ class MemorySpec(_Strict):
         if self.activation == "hamming" and self.activation_k is not None:
             raise ValueError("activation_k applies to activation \"selected-coordinates\", \"hyperplane\" or \"karlsson\" only, got activation \"hamming\"")
         k = self.activation_k or DEFAULT_K.get(self.activation)
-        if self.activation == "karlsson":  # the layout its masks fix (activation.karlsson_problem)
-            if self.placement != "uniform":
-                raise ValueError(f"activation \"karlsson\" fixes its locations by its random masks (every value of each mask): expected placement \"uniform\", got {self.placement!r}")
-            if k > KARLSSON_MAX_K or self.n_locations % 2 ** k:
-                raise ValueError(f"activation \"karlsson\" has 2^{k} locations per mask: expected activation_k <= {KARLSSON_MAX_K} and n_locations a multiple of {2 ** k}, got {self.n_locations}")
+        if self.activation == "karlsson":  # the layout its masks fix: the memory's own check
+            problem = karlsson_problem(k, self.placement, self.n_locations, subject='activation "karlsson"')
+            if problem:
+                raise ValueError(problem)
         if k is not None and self.spread is not None and self.spread > k:
             raise ValueError(f"spread counts mismatched selected coordinates with activation {self.activation!r}: expected at most activation_k = {k}, got {self.spread!r}")
         if self.shards > 1 and self.activation != "hamming":
@@ -138,8 +137,8 @@ class MemorySpec(_Strict):
 class TheorySpec(_Strict):
     """The theory checks at scale (experiments/theory.py, docs/memory.md "The SDM family")."""
 
-    checks: list[Literal["activation", "designs", "recall-noise", "capacity", "partial-cue"]] = Field(
-        default_factory=lambda: ["activation"], description="which checks run: Kanerva's binomial (activation), each design's formula (designs), recall against cue noise and against stored items, the paper's 20 %-of-bits claim")
+    checks: list[Literal["activation", "designs", "recall-noise", "capacity", "partial-cue", "sequence"]] = Field(
+        default_factory=lambda: ["activation"], description="which checks run: Kanerva's binomial (activation), each design's formula (designs), recall against cue noise and against stored items, the paper's 20 %-of-bits claim, the k-fold sequence read's accuracy against its noise model (sequence)")
     width: int = Field(1000, ge=16, description="address (and item) bits of the designs, recall and partial-cue checks (Kanerva's and Jaeckel's 1000)")
     n_locations: int = Field(10_000, ge=100, description="hard locations of the designs and recall checks")
     queries: int = Field(100, ge=1, description="random cues per design curve point")
@@ -157,6 +156,22 @@ class TheorySpec(_Strict):
     partial_items: list[int] = Field(default_factory=lambda: [1, 10, 100], description="partial-cue: items stored")
     partial_trials: int = Field(50, ge=1, description="partial-cue: cues per point")
     iterations: int = Field(10, ge=1, description="partial-cue: reads fed back before judging (Kanerva's iterated reading)")
+    sequence_lengths: list[int] = Field(default_factory=lambda: list(range(1, 31)), min_length=1, description="sequence: the lengths k of the k-fold read (velocity 1) checked against the theory")
+    sequence_places: int = Field(300, ge=2, description="sequence: random places on the route, one frame each")
+    sequence_width: int = Field(256, ge=16, description="sequence: address bits of each place")
+    sequence_radius: int = Field(108, ge=0, description="sequence: the Hamming radius of the read (radius activation)")
+    sequence_cue_bits: int = Field(110, ge=0, description="sequence: bits flipped in every test frame (chosen so that one frame alone is right about 6 % of the time)")
+    sequence_copies: int = Field(3, ge=1, le=1000, description="sequence: reallocated copies per place")
+    sequence_spread: int = Field(6, ge=0, description="sequence: bits between each copy and its place's address")
+    sequence_runs: int = Field(40, ge=1, description="sequence: replays of the route, each with fresh cue noise; each replay's k-frame reads end every k places (they share no frame: independent reads)")
+
+    @model_validator(mode="after")
+    def _sequence_fits(self) -> TheorySpec:
+        if any(k < 1 for k in self.sequence_lengths) or max(self.sequence_lengths) > self.sequence_places:
+            raise ValueError(f"sequence_lengths: expected lengths from 1 to sequence_places = {self.sequence_places}, got {self.sequence_lengths}")
+        if self.sequence_cue_bits > self.sequence_width or self.sequence_spread > self.sequence_width:
+            raise ValueError(f"sequence_cue_bits and sequence_spread: expected at most sequence_width = {self.sequence_width} bits, got {self.sequence_cue_bits} and {self.sequence_spread}")
+        return self
 
 
 class StartSet(_Strict):
@@ -206,6 +221,8 @@ class ProtocolSpec(_Strict):
     theory: TheorySpec = Field(default_factory=TheorySpec, description="theory-activation: the checks at scale")
     sequence: list[int] = Field(default_factory=list, description="navigation replay with a [truth]: lengths k of the memory's own sequence read (e.g. [10, 30]): each frame's k nearest locations vote for the places they hold, and the votes of the last k frames are summed along velocities 0.8 to 1.2 (Kanerva's k-fold memory; docs/localisation.md, \"The sequence read\")")
     baselines: list[Literal["sad", "patch-sad", "seqslam-10", "seqslam-30", "code-nn"]] = Field(default_factory=list, description="navigation replay with a [truth]: the plain baselines scored on the same frames: nearest neighbour by SAD, by patch-normalised SAD, SeqSLAM (ds = 10, 30), and exact nearest neighbour on the memory's own codes")
+    arm_baselines: list[Literal["dmp", "promp", "gmr"]] = Field(default_factory=list, description="manipulation closed loop: movement baselines fitted on the learnt joint trajectory and rolled out from the loops' starts (each test run's first frame, every start): DMP and ProMP (movement-primitives), Gaussian Mixture Regression (gmr); scored with the SDM's loops by reaching the end, DTW, discrete Fréchet and final error in joint degrees (docs/trajectories.md)")
+    end_tolerance_deg: float = Field(1.0, gt=0, le=90, description="manipulation closed loop with arm_baselines: a trajectory reaches the end when its last point lies within this many degrees (Euclidean over the joints) of the last learnt joint state")
 
 
 class TruthSpec(_Strict):
@@ -253,6 +270,11 @@ class Case(_Strict):
             raise ValueError(f"truth, protocol.baselines and protocol.sequence: only protocol \"navigation-replay\" scores places against a ground truth, got protocol {self.protocol.name!r}")
         if (self.protocol.baselines or self.protocol.sequence) and self.truth is None:
             raise ValueError("protocol.baselines and protocol.sequence are scored against a ground truth: expected a [truth] table")
+        arm = self.protocol.arm_baselines
+        if (arm or self.protocol.end_tolerance_deg != 1.0) and self.protocol.name != "manipulation-closed-loop":
+            raise ValueError(f"protocol.arm_baselines and protocol.end_tolerance_deg: only protocol \"manipulation-closed-loop\" rolls out an arm's trajectory, got protocol {self.protocol.name!r}")
+        if len(set(arm)) != len(arm):
+            raise ValueError(f"protocol.arm_baselines: expected each of \"dmp\", \"promp\", \"gmr\" at most once, got {arm}")
         if self.protocol.name != "theory-activation":
             missing = [k for k in ("dataset", "layout", "encoding") if getattr(self, k) is None]
             if missing:
@@ -316,6 +338,14 @@ class Case(_Strict):
         for key in ("baselines", "sequence"):
             if not canonical["protocol"][key]:
                 canonical["protocol"].pop(key)
+        if not canonical["protocol"]["arm_baselines"]:
+            canonical["protocol"].pop("arm_baselines")
+        if canonical["protocol"]["end_tolerance_deg"] == 1.0:
+            canonical["protocol"].pop("end_tolerance_deg")
+        theory = canonical["protocol"]["theory"]
+        for key, spec in TheorySpec.model_fields.items():
+            if key.startswith("sequence_") and theory[key] == spec.get_default(call_default_factory=True):
+                theory.pop(key)
         layout = canonical.get("layout")
         if layout is not None and not layout.get("patch_normalise"):
             layout.pop("patch_normalise", None)

@@ -39,7 +39,9 @@ def build_report(paths: list[str | Path], out_dir: Path | None, formats: list[st
     family = [r for r in results if is_family(r)]
     results = [r for r in results if not is_family(r)]
     ours, theory, drives = results_table(results), theory_table(results), drive_results(results)
-    if ours.empty and theory.empty and not drives and family_table(family).empty:  # checked before anything is written
+    # A theory case counts without the activation check too (checks = ["sequence"] has no activation rows).
+    theory_cases = any(not r.failed and r.metrics.get("domain") == "theory" for r in results)
+    if ours.empty and not theory_cases and not drives and family_table(family).empty:  # checked before anything is written
         raise ResultsError("the results hold no successful navigation, manipulation, drive or theory case to report")
     recipes = sorted({r.record["case"]["recipe"] for r in results + family})
     folder = default_folder(recipes) if out_dir is None else out_dir
@@ -62,6 +64,7 @@ def _write_report(results: list[CaseResult], family: list[CaseResult], ours: pd.
         write_tables,
         write_transitions,
     )
+    from sdmtool.report.trajectories import write_trajectory_report
 
     # Figures take most of the time: a bar over the parts, on a terminal only (disable=None).
     parts = tqdm(total=5, desc="report", unit="part", disable=None, leave=False)
@@ -76,14 +79,15 @@ def _write_report(results: list[CaseResult], family: list[CaseResult], ours: pd.
         path = out_dir / "theory_activation.csv"
         atomic_write_bytes(path, theory.to_csv(index=False, float_format="%.6g").encode())
         written.append(path)
-    written += write_theory_report(results, out_dir, formats)
-    written += write_family_report(family, out_dir, formats)
-    parts.update()
     # Figures unless the call or every reported recipe turns them off (`report.plots = false`).
     plots = plots and any(r.record["case"].get("report", {}).get("plots", True) for r in results if not r.failed)
+    written += write_theory_report(results, out_dir, formats, plots=plots)
+    written += write_family_report(family, out_dir, formats)
+    parts.update()
     if drives:
         written += write_drive_report(drives, out_dir, formats, plots=plots)
     written += write_localisation_report(results, out_dir, formats, plots=plots)
+    written += write_trajectory_report(results, out_dir, formats, plots=plots)
     parts.update()
     if plots:
         from sdmtool.report.plots import write_figures, write_table1_figure

@@ -12,6 +12,7 @@ import pandas as pd
 
 from sdmtool.atomic import atomic_write_bytes
 from sdmtool.paper.reference import DEFAULT_K, PAPER_MODE
+from sdmtool.report.theory_sequence import ROUTE_KEYS, write_sequence_figure
 from sdmtool.results.files import CaseResult
 
 FAMILY_TABLE = "family"  # the `report.table` that routes a recipe's cases here
@@ -207,6 +208,12 @@ _THEORY = {
                  "(measured as his memory reads, as in theory_recall_noise; tolerance: 0.01 + 3 standard errors)"),
     "partial_cue": ("theory_partial_cue", "The paper's claim: 20 % of the bits known, 80 % at random, retrieves "
                     "the datum with probability 0.6 (holds: measured share >= 0.6; 95 % Wilson interval)"),
+    "sequence": ("theory_sequence", "The memory's k-fold sequence read (velocity 1: reallocated copies, radius "
+                 "activation, the place votes of the last k frames summed) on one route of random places: the "
+                 "share of reads whose right place wins (ties shared out, as the theory breaks them at random; "
+                 "95 % Wilson interval), beside sequence_accuracy, Kanerva's noise model of one frame's votes "
+                 "summed over k frames (tolerance: 0.01 + 3 standard errors; separation_z: the right place's "
+                 "z-score against one wrong place, sqrt(k) times one frame's; figure: theory_sequence.png)"),
 }
 
 
@@ -222,10 +229,15 @@ _COLUMNS = {
                     "mean_final_distance", "reads_from_nearest"],
 }
 _COLUMNS["capacity"] = _COLUMNS["recall_noise"]
+_COLUMNS["sequence"] = ["length", "reads", "predicted_accuracy", "measured_accuracy", "measured_low", "measured_high",
+                        "standard_error", "standard_errors_apart", "tolerance", "within_tolerance", "separation_z",
+                        *ROUTE_KEYS]
 
 
-def write_theory_report(results: list[CaseResult], out_dir: Path, formats: list[str]) -> list[Path]:
-    """The checks beyond Kanerva's binomial, one table each (theory_<check>.md / .csv)."""
+def write_theory_report(results: list[CaseResult], out_dir: Path, formats: list[str], *,
+                        plots: bool = True) -> list[Path]:
+    """The checks beyond Kanerva's binomial, one table each (theory_<check>.md / .csv), and with
+    plots the sequence check's accuracy against k (theory_sequence.png / .pdf)."""
     written: list[Path] = []
     for key, (stem, title) in _THEORY.items():
         rows = [row for r in results if not r.failed and r.metrics.get("domain") == "theory"
@@ -240,4 +252,6 @@ def write_theory_report(results: list[CaseResult], out_dir: Path, formats: list[
             title += f". Holds at {int(frame['holds'].sum())} of {len(frame)} points"
         out_dir.mkdir(parents=True, exist_ok=True)
         written += _write(frame, stem, out_dir, formats, f"# {title}.")
+        if key == "sequence" and plots:
+            written += write_sequence_figure(frame, out_dir)
     return written
