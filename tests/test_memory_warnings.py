@@ -382,3 +382,37 @@ def test_a_closed_loop_read_from_the_closest_location_gets_no_radius_warning(tmp
     assert by_case["closest"]["frames_read_from_nearest"] > 0
     assert any("fell back to the nearest location" in w for w in memory_warnings(by_case["summed"]))
     assert not any("fell back" in w for w in memory_warnings(by_case["closest"]))
+
+
+def test_a_closed_loop_that_stops_says_where_and_why():
+    from sdmtool.experiments.manipulation import stop_reason
+
+    assert stop_reason([0, 1, 2, 9], [False] * 4, True) == "end of trajectory"
+    stuck = [0, 1, 2, 3] + [4] * 30
+    assert stop_reason(stuck, [False] * 34, False) == "stuck at index 4 (the same item recalled again from step 4 on)"
+    cycle = [0, 1] + [5, 6, 7] * 12
+    assert stop_reason(cycle, [False] * 38, False) == "a cycle of 3 reads over indices 5, 6, 7"
+    moving = list(range(40))
+    assert stop_reason(moving, [False] * 40, False) == "still moving at index 39 when the steps ran out"
+    nearest = stop_reason(stuck, [False] * 29 + [True] * 5, False)
+    assert nearest.endswith("; 5 of its last 20 reads found no location holding data within the radius")
+    # The warning names each loop's reason, the first three spelt out.
+    runs = [{"run": f"r{k}", "steps": 40, "finished": False, "stop": f"why {k}"} for k in range(5)]
+    [warning] = memory_warnings({"domain": "manipulation", "radius": 5.0, "frames_read_from_nearest": 0, "runs": runs})
+    assert "(r0: why 0; r1: why 1; r2: why 2; and 2 more)" in warning
+    starts = {"domain": "manipulation", "radius": 5.0, "frames_read_from_nearest": 0, "runs": [], "starts": 2,
+              "starts_stalled": ["near#1"], "convergence": [{"start": "near#0", "stop": "end of trajectory"},
+                                                            {"start": "near#1", "stop": "a cycle of 2 reads over indices 3, 4"}]}
+    assert memory_warnings(starts) == ["1 of 2 start position(s) did not reach the end of the trajectory "
+                                       "(near#1: a cycle of 2 reads over indices 3, 4)"]
+
+
+def test_a_real_stalled_loop_records_its_reason(tmp_path, data_dir):
+    # One location of counters: every read recalls the same blend, so the loop is stuck.
+    recipe = write_recipe(tmp_path, data_dir, BAD, "bad.toml")
+    run = CliRunner().invoke(main, ["run", str(recipe), "--out", str(tmp_path / "r"), "-q", "-j", "1", "--case", "stall"])
+    assert run.exit_code == 0, run.output
+    [stall] = [r for r in load_results([tmp_path / "r" / "bad"]) if r.name == "stall"]
+    [loop] = stall.metrics["runs"]
+    assert not loop["finished"] and loop["stop"].startswith("stuck at index ")
+    assert f"(noisy: {loop['stop']})" in run.output

@@ -191,6 +191,7 @@ def _closed_loops(memory, codec, first_cues: list[np.ndarray], last_index: int, 
     joints: list[list[np.ndarray]] = [[] for _ in range(n)]
     fed_back: list[list[np.ndarray]] = [[] for _ in range(n)]
     empty, activated = [0] * n, [0] * n
+    fell_back: list[list[bool]] = [[] for _ in range(n)]  # per step: nothing within the radius held data
     running = list(range(n))
     for _ in range(max_steps):
         if not running:
@@ -202,6 +203,7 @@ def _closed_loops(memory, codec, first_cues: list[np.ndarray], last_index: int, 
         still = []
         for row, (k, recall) in enumerate(zip(running, recalls, strict=True)):
             empty[k] += int(recall.fallback)
+            fell_back[k].append(bool(recall.fallback))
             activated[k] += recall.n_activated
             predicted[k].append(int(indices[row]))
             joints[k].append(joint_rows[row])
@@ -210,19 +212,52 @@ def _closed_loops(memory, codec, first_cues: list[np.ndarray], last_index: int, 
                 fed_back[k].append(items[row])
                 still.append(k)
         running = still
-    return [_loop_summary(first_cues[k], last_index, predicted[k], joints[k], fed_back[k], empty[k], activated[k])
-            for k in range(n)]
+    return [_loop_summary(first_cues[k], last_index, predicted[k], joints[k], fed_back[k], empty[k], activated[k],
+                          fell_back[k]) for k in range(n)]
+
+
+STOP_TAIL = 20  # the last reads of a loop that did not finish, looked at to say why
+MAX_CYCLE = 10  # the longest repeating pattern of indices called a cycle
+
+
+def stop_reason(predicted: list[int], fell_back: list[bool], finished: bool) -> str:
+    """Why a closed loop ended where it did, from its predicted indices and its reads: the end of
+    the trajectory; the same item recalled again and again (stuck at one index); a cycle (the
+    last reads repeat a pattern of a few indices); or still moving when the steps ran out. Where
+    its last reads found no location holding data within the radius, that is said too."""
+    if finished:
+        return "end of trajectory"
+    tail = predicted[-STOP_TAIL:]
+    if len(set(tail)) == 1:
+        first = len(predicted) - 1
+        while first > 0 and predicted[first - 1] == tail[0]:
+            first -= 1
+        why = f"stuck at index {tail[0]} (the same item recalled again from step {first} on)"
+    else:
+        period = next((L for L in range(2, min(MAX_CYCLE, len(tail) // 2) + 1)
+                       if all(tail[i] == tail[i - L] for i in range(L, len(tail)))), None)
+        if period is not None:
+            why = f"a cycle of {period} reads over indices {', '.join(map(str, sorted(set(tail[-period:]))))}"
+        else:
+            why = f"still moving at index {predicted[-1]} when the steps ran out"
+    nearest = sum(fell_back[-STOP_TAIL:])
+    if nearest:
+        why += f"; {nearest} of its last {min(STOP_TAIL, len(fell_back))} reads found no location holding data within the radius"
+    return why
 
 
 def _loop_summary(first_cue: np.ndarray, last_index: int, predicted: list[int], joints: list[np.ndarray],
-                  fed_back: list[np.ndarray], empty: int, activated: int) -> dict:
-    """One loop's record: its predicted indices, errors, whether it reached the end, and what it read."""
+                  fed_back: list[np.ndarray], empty: int, activated: int, fell_back: list[bool]) -> dict:
+    """One loop's record: its predicted indices, errors, whether it reached the end (and if not,
+    why), and what it read."""
     predicted_arr = np.asarray(predicted, dtype=np.int64)
+    finished = bool(predicted_arr[-1] >= last_index)
     return {
         "steps": len(predicted),
         "errors": prediction_errors(predicted_arr),
         "joined_at": int(predicted_arr[0]),
-        "finished": bool(predicted_arr[-1] >= last_index),
+        "finished": finished,
+        "stop": stop_reason(predicted, fell_back, finished),
         "steps_read_from_nearest": empty,  # nothing within the radius held data
         "mean_activated": activated / len(predicted),  # locations within the radius, per read
         "predicted": predicted_arr,

@@ -153,17 +153,29 @@ def _nearly_constant(run: dict, learnt: int) -> bool:
             or run["distinct_predicted"] <= DISTINCT_FRACTION * min(frames, learnt))
 
 
+STALLED_NAMED = 3  # loops whose stop reason a warning spells out; the rest are counted
+
+
+def _where(loops: list[dict], key: str) -> str:
+    """The loops that stopped short, each with why (`stop`, experiments/manipulation.stop_reason;
+    absent in older results): the first STALLED_NAMED spelt out, then how many more."""
+    named = [f"{loop[key]}: {loop['stop']}" if loop.get("stop") else str(loop[key]) for loop in loops[:STALLED_NAMED]]
+    more = len(loops) - STALLED_NAMED
+    return "; ".join(named) + (f"; and {more} more" if more > 0 else "")
+
+
 def _stalled(metrics: dict[str, Any], domain: str, runs: list[dict]) -> list[str]:
     if domain == "manipulation":
         found = []
-        short = [r["run"] for r in runs if not r["finished"]]
+        short = [r for r in runs if not r["finished"]]
         if short:
-            found.append(f"{len(short)} of {len(runs)} closed loop(s) did not reach the end of the trajectory ({', '.join(short)}): "
-                         f"their errors and distances describe a loop that stalled")
+            found.append(f"{len(short)} of {len(runs)} closed loop(s) did not reach the end of the trajectory "
+                         f"({_where(short, 'run')}): their errors and distances describe a loop that stalled")
         stalled = metrics.get("starts_stalled", [])
         if stalled:
-            found.append(f"{len(stalled)} of {metrics['starts']} start position(s) did not reach the end of the trajectory "
-                         f"({', '.join(stalled)})")
+            by_start = {c["start"]: c for c in metrics.get("convergence", [])}
+            where = _where([by_start.get(s, {"start": s}) for s in stalled], "start")
+            found.append(f"{len(stalled)} of {metrics['starts']} start position(s) did not reach the end of the trajectory ({where})")
         return found
     if domain == "navigation-drive":
         short = [r for r in runs if r["stop"] != "end of route"]
