@@ -1,6 +1,8 @@
-"""The benchmark runner's options and bench_memory's verdicts (no timing is run here)."""
+"""The benchmark runner's options, bench_memory's verdicts and toy-size runs of the shards and scale benchmarks."""
 
 import os
+
+import pytest
 
 from benchmarks import __main__ as runner
 from benchmarks import bench_memory
@@ -86,3 +88,48 @@ def test_shards_benchmark_at_a_toy_size_learns_reads_and_agrees():
     assert block["sent_to_each_shard_bytes"] == 64 * 642 * 8  # 64 queries x 642 address words
     # each cue activates its own location on one shard: that shard sends its sums, the other none
     assert len(block["reply_bytes"]) == 2 and block["client_reduce_ms"] > 0
+
+
+def test_scale_is_run_when_named_and_full_is_an_option_not_a_name():
+    assert runner.parse(["scale"]) == (False, ["bench_scale"])
+    assert "bench_scale" not in runner.parse([])[1]  # whole jobs for minutes: only when named
+    assert runner.parse(["--full", "--quick", "scale"]) == (True, ["bench_scale"])
+
+
+def test_scale_sizes_default_quick_full_and_up_to_a_length():
+    from benchmarks import bench_scale
+
+    assert bench_scale.chosen_sizes(False, False, "") == (500, 1_000, 2_000)
+    assert bench_scale.chosen_sizes(False, True, "0") == (500, 1_000)
+    assert bench_scale.chosen_sizes(True, False, "") == bench_scale.chosen_sizes(False, False, "1") == (
+        500, 1_000, 2_000, 5_000, 10_000)
+    assert bench_scale.chosen_sizes(False, False, "5000") == (500, 1_000, 2_000, 5_000)
+
+
+def test_scale_exponent_is_the_log_log_slope():
+    from benchmarks import bench_scale
+
+    assert bench_scale.exponent([500, 1_000, 2_000], [1.0, 4.0, 16.0]) == pytest.approx(2.0)
+    assert bench_scale.exponent([500, 1_000], [3.0, 6.0]) == pytest.approx(1.0)
+    assert bench_scale.exponent([500], [3.0]) is None
+
+
+@pytest.mark.slow
+def test_scale_benchmark_at_a_toy_size_reports_every_stage(tmp_path):
+    # The whole job on one route of 40 frames of 32x24: simulate, ingest, run (6 cases), report,
+    # each a real `sdmtool` process with its wall time, CPU time and peak RSS.
+    from benchmarks import bench_scale
+
+    figures = bench_scale.measure((40,), camera=(32, 24), keep=tmp_path)
+    [route] = figures["routes"]
+    assert route["frames"] == 40 and route["cases"] == 6 and route["test_frames"] == 40
+    for stage in bench_scale.STAGES:
+        f = route[stage]
+        assert f["wall_s"] > 0 and f["cpu_s"] > 0 and f["peak_rss_mib"] > 50, stage
+    assert route["total_wall_s"] >= sum(route[s]["wall_s"] for s in bench_scale.STAGES)
+    assert all(s is not None and s > 0 for s in route["case_s"].values())
+    assert (tmp_path / "n40" / "report").is_dir()
+    table = bench_scale.table(figures)
+    for stage in (*bench_scale.STAGES, "total"):
+        assert f" {stage} " in table
+    assert set(figures["exponents"]) == {*bench_scale.STAGES, "total"}

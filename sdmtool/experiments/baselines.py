@@ -9,6 +9,8 @@ intermediate bigger than the result itself.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 from numba import njit, prange
 
@@ -159,7 +161,46 @@ def seqslam(
     it uses future test frames (here: ds points ending at q, as DESIGN.md asks); it also shifts
     DD by its global minimum, which changes no argmin.
     """
-    d = np.asarray(D, dtype=np.float64)
+    d = _checked_seqslam(D, window, ds, v_min, v_max)
+    n_q, n_r = d.shape
+    best = np.empty(n_q, dtype=np.int64)
+    best_score = np.empty(n_q, dtype=np.float64)
+    scores = np.empty((n_q, n_r), dtype=np.float64) if return_scores else None
+    for q0, q1, block_best in _seqslam_blocks(d, window, ds, v_min, v_max, n_velocities):
+        best[q0:q1] = np.argmin(block_best, axis=1)
+        best_score[q0:q1] = block_best[np.arange(q1 - q0), best[q0:q1]]
+        if scores is not None:
+            scores[q0:q1] = block_best
+    return (best, best_score, scores) if return_scores else (best, best_score)
+
+
+def seqslam_ranked(
+    D: np.ndarray,
+    n: int,
+    *,
+    window: int = 10,
+    ds: int = 10,
+    v_min: float = 0.8,
+    v_max: float = 1.2,
+    n_velocities: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`ranked_from_matrix` of :func:`seqslam`'s score matrix, a (q, r) with no candidate line
+    (inf) ranked last as the largest float64: the same (ranked, best score) without the
+    (n_query, n_ref) float64 matrices (ranked block by block of queries)."""
+    d = _checked_seqslam(D, window, ds, v_min, v_max)
+    if not 1 <= n <= d.shape[1]:
+        raise ValueError(f"n must be 1 to n_ref = {d.shape[1]}, got {n}")
+    ranked = np.empty((d.shape[0], n), dtype=np.int64)
+    best = np.empty(d.shape[0], dtype=np.float64)
+    big = np.finfo(np.float64).max
+    for q0, q1, block_best in _seqslam_blocks(d, window, ds, v_min, v_max, n_velocities):
+        ranked[q0:q1], best[q0:q1] = ranked_from_matrix(np.where(np.isfinite(block_best), block_best, big), n)
+    return ranked, best
+
+
+def _checked_seqslam(D: np.ndarray, window: int, ds: int, v_min: float, v_max: float) -> np.ndarray:
+    """D as an array (its own dtype: blocks are made float64 one at a time), or ValueError."""
+    d = np.asarray(D)
     if d.ndim != 2 or 0 in d.shape:
         raise ValueError(f"D must be a non-empty (n_query, n_ref) matrix, got shape {d.shape}")
     if not np.isfinite(d).all():
@@ -167,19 +208,30 @@ def seqslam(
     if window < 1 or ds < 1 or not 0 <= v_min <= v_max:
         raise ValueError(f"need window >= 1, ds >= 1 and 0 <= v_min <= v_max, got window={window}, "
                          f"ds={ds}, v_min={v_min}, v_max={v_max}")
+    return d
+
+
+def _seqslam_blocks(d: np.ndarray, window: int, ds: int, v_min: float, v_max: float,
+                    n_velocities: int | None) -> Iterator[tuple[int, int, np.ndarray]]:
+    """(q0, q1, the score rows q0 .. q1 - 1) of causal SeqSLAM on a checked D, one block of
+    queries at a time.
+
+    Each block enhances only its own rows and the ds - 1 before them (the contrast enhancement is
+    per row, so the values are those of the whole matrix) and converts D to float64 block by
+    block: a 10,000 x 10,000 route holds no full-size float64 copy of D."""
     n_q, n_r = d.shape
     velocities = seqslam_velocities(ds, v_min, v_max, n_velocities)
     ks = np.arange(ds)
     # offsets[v, k] = floor(v k): non-decreasing in k, which makes the valid terms a prefix.
     offsets = np.floor(velocities[:, None] * ks[None, :] + 1e-9).astype(np.int64)
-    enhanced = _enhance_rows(d, window)
-    best = np.empty(n_q, dtype=np.int64)
-    best_score = np.empty(n_q, dtype=np.float64)
-    scores = np.empty((n_q, n_r), dtype=np.float64) if return_scores else None
     block = max(1, _SEQ_BLOCK_CELLS // n_r)
     r_idx = np.arange(n_r)
+    # Per velocity: terms with offset <= r, the same for every block.
+    reaches = [np.searchsorted(offsets[v], r_idx, side="right") for v in range(len(velocities))]
     for q0 in range(0, n_q, block):
         q1 = min(n_q, q0 + block)
+        h0 = max(0, q0 - (ds - 1))  # the earliest row a line of this block reaches back to
+        enhanced = _enhance_rows(np.asarray(d[h0:q1], dtype=np.float64), window)
         q_idx = np.arange(q0, q1)
         block_best = np.full((q1 - q0, n_r), np.inf)
         for v in range(len(velocities)):
@@ -190,19 +242,14 @@ def seqslam(
                     break  # no query of the block reaches this far back (offsets only grow)
                 # total[q, r] += E[q - k, r - o] where both exist (lines left are masked below).
                 qa = max(q0, k)
-                total[qa - q0:, o:] += enhanced[qa - k:q1 - k, :n_r - o]
+                total[qa - q0:, o:] += enhanced[qa - k - h0:q1 - k - h0, :n_r - o]
             # Each line has min(q + 1, ds) terms; one that would need a learnt frame before the
             # first (offsets[v, length - 1] > r) is no candidate, as OpenSeqSLAM's inf row.
             length = np.minimum(q_idx + 1, ds)
-            reach = np.searchsorted(offsets[v], r_idx, side="right")  # terms with offset <= r
-            inside = reach[None, :] >= length[:, None]
+            inside = reaches[v][None, :] >= length[:, None]
             mean = np.where(inside, total / length[:, None], np.inf)
             np.minimum(block_best, mean, out=block_best)
-        best[q0:q1] = np.argmin(block_best, axis=1)
-        best_score[q0:q1] = block_best[np.arange(q1 - q0), best[q0:q1]]
-        if scores is not None:
-            scores[q0:q1] = block_best
-    return (best, best_score, scores) if return_scores else (best, best_score)
+        yield q0, q1, block_best
 
 
 # --- Hamming ------------------------------------------------------------------------------------

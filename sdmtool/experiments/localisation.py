@@ -54,7 +54,23 @@ def truth_from_csr(indptr: np.ndarray, indices: np.ndarray) -> Truth:
 
 def _checked_truth(truth: Sequence[np.ndarray]) -> Truth:
     # Callers may pass lists or unsorted arrays; the metrics rely on sorted unique int64.
-    return [np.unique(np.asarray(t, dtype=np.int64).ravel()) for t in truth]
+    rows = [np.asarray(t, dtype=np.int64).ravel() for t in truth]
+    # The truth builders already give sorted unique rows: check them all in one pass, and sort
+    # only those that are not (np.unique per row cost more than the metrics on long routes).
+    lengths = np.array([len(r) for r in rows], dtype=np.int64)
+    if lengths.sum() < 2:
+        return [np.unique(r) for r in rows]
+    flat = np.concatenate(rows)
+    rising = np.diff(flat) > 0
+    starts = np.cumsum(lengths)[:-1]  # index of each row's first entry in flat
+    rising[starts[(starts > 0) & (starts < len(flat))] - 1] = True  # across rows: no order needed
+    if rising.all():
+        return rows
+    ends = np.cumsum(lengths)
+    bad = np.zeros(len(rows), dtype=bool)
+    wrong = np.flatnonzero(~rising) + 1  # flat index of an entry not above the one before it
+    bad[np.searchsorted(ends, wrong, side="right")] = True
+    return [np.unique(r) if b else r for r, b in zip(rows, bad, strict=True)]
 
 
 # --- truth builders -----------------------------------------------------------------------------

@@ -53,17 +53,21 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
     learnt = CaseMemory(case, codec, stored)
     for k, (t, items) in enumerate(zip(tests, test_items, strict=True)):
         memory, radius, noise = learnt.for_run(items)
-        recalls = memory.read_many(items)
         source = "closest" if case.protocol.predict == "closest" else "data"
+        # Every frame's distances (for the export and the scoring), scanned once for the read too.
+        all_distances = memory.distances_many(items)
+        # "closest" uses no read-out: skip it (it sums every activated location for every frame).
+        recalls = memory.read_many(items, read_out=source == "data", distances=all_distances)
         recalled = np.stack([getattr(r, source) for r in recalls])
         predicted = codec.decode(recalled)["i"].astype(np.int64)
         activated = np.array([r.n_activated for r in recalls], dtype=np.int64)
         fallback = np.array([r.fallback for r in recalls], dtype=bool)
         fallbacks = int(fallback.sum())
         errors = prediction_errors(predicted)
-        # Every frame's distances (for the export); the distance queries are some of its rows.
-        all_distances = memory.distances_many(items)
-        frame_distances = query_distances(all_distances)
+        # The distance queries are some of the rows of every frame's distances.
+        # Per row, in blocks of 256 frames: no full-size float64 copy and partition of the matrix.
+        frame_distances = np.concatenate([query_distances(all_distances[s: s + 256])
+                                          for s in range(0, len(all_distances), 256)] or [np.zeros((0, 3))])
         mine = picked[(picked >= offsets[k]) & (picked < offsets[k + 1])] - offsets[k]
         if mine.size:
             per_query.append(frame_distances[mine])

@@ -10,7 +10,9 @@ frame to its closest location (lower = more confident).
 
 from __future__ import annotations
 
+import hashlib
 import math
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +26,7 @@ from sdmtool.experiments.baselines import (
     ranked_from_matrix,
     sad_matrix,
     seqslam,
+    seqslam_ranked,
 )
 from sdmtool.experiments.localisation import (
     Truth,
@@ -37,11 +40,18 @@ from sdmtool.experiments.sequence_read import (
     DEFAULT_K_PER_COPY,
     nearest_weighted,
     place_votes,
-    sequence_read,
+    sequence_top,
 )
 from sdmtool.recipe.model import Case, TruthSpec
 
 TOP_N = 10  # recall@1, @5 and @10
+# Per-frame answers from the all-frame distances go in blocks of frames of about this many cells.
+_BLOCK_CELLS = 2_000_000
+# Baseline answers kept per process: the cases of a recipe differ in the memory, not in the frames
+# the baselines compare, so one route's answers are computed once per worker, not once per case.
+# Keyed by the content of their inputs; an entry is (frames, TOP_N) small, so a few dozen suffice.
+_BASELINE_CACHE: OrderedDict[str, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+BASELINE_CACHE_ENTRIES = 64
 BASELINES = ("sad", "patch-sad", "seqslam-10", "seqslam-30", "code-nn")
 # What each method row means, for the report's notes.
 METHOD_NOTES = {
@@ -95,33 +105,74 @@ def location_places(memory, codec: Codec) -> np.ndarray:
     contents = memory.contents_
     if codec.storage_kind == "bits" and contents.dtype == np.int8:  # counters: the sign is the bit
         contents = (contents > 0).astype(np.uint8)
-    places = np.rint(codec.decode(contents)["i"]).astype(np.int64)
+    # Only the index field: codec.decode decodes each field on its own slice, so this is its "i",
+    # without decoding every location's image (most of a sum-code case's scoring time).
+    places = np.rint(codec.codes["i"].decode(contents[:, codec.slices["i"]])).astype(np.int64)
     places[(memory.writes_ == 0) | (places < 0)] = -1
     return places
+
+
+def _row_blocks(n_rows: int, n_cols: int) -> list[slice]:
+    """Blocks of frames whose (block, locations) float64 temporaries stay near _BLOCK_CELLS: every
+    per-frame answer is a function of its own distance row, so blocks change no number and keep a
+    10,000-frame route's copies of the all-frame distance matrix to a few MiB each."""
+    step = max(1, _BLOCK_CELLS // max(n_cols, 1))
+    return [slice(a, min(n_rows, a + step)) for a in range(0, n_rows, step)]
+
+
+def _new_places(order_places: np.ndarray, valid: np.ndarray, first: np.ndarray, n: int) -> np.ndarray:
+    """(rows, n) rankings: `first`, then each row's places in the order given, each once, skipping
+    invalid (unwritten) entries, -1 padding: the per-frame walk of sdm_ranking, for all rows at once."""
+    m, w = order_places.shape
+    ranked = np.full((m, n), -1, dtype=np.int64)
+    ranked[:, 0] = first
+    if n == 1 or w == 0:
+        return ranked
+    # The first occurrence of each place along its row: a stable sort puts it first among equals.
+    by_place = np.argsort(order_places, axis=1, kind="stable")
+    sorted_places = np.take_along_axis(order_places, by_place, axis=1)
+    fresh_sorted = np.ones((m, w), dtype=bool)
+    fresh_sorted[:, 1:] = sorted_places[:, 1:] != sorted_places[:, :-1]
+    fresh = np.empty((m, w), dtype=bool)
+    np.put_along_axis(fresh, by_place, fresh_sorted, axis=1)
+    keep = fresh & valid & (order_places != first[:, None])
+    slot = np.cumsum(keep, axis=1)
+    rows, cols = np.nonzero(keep & (slot <= n - 1))
+    ranked[rows, slot[rows, cols]] = order_places[rows, cols]
+    return ranked
 
 
 def sdm_ranking(distances: np.ndarray, places: np.ndarray, first: np.ndarray, n: int = TOP_N) -> np.ndarray:
     """(frames, n) learnt places best first: the read's own answer `first`, then the places of the
     nearest written locations in distance order, each place once (-1 pads a short list)."""
+    first = np.asarray(first).astype(np.int64)
+    ranked = np.full((len(distances), n), -1, dtype=np.int64)
+    for block in _row_blocks(len(distances), distances.shape[1]):
+        ranked[block] = _sdm_ranking_block(distances[block], places, first[block], n)
+    return ranked
+
+
+def _sdm_ranking_block(distances: np.ndarray, places: np.ndarray, first: np.ndarray, n: int) -> np.ndarray:
     written = places >= 0
     d = np.where(written[None, :], distances.astype(np.float64), np.inf)
+    m, n_loc = d.shape
+    if m == 0 or n_loc == 0:
+        out = np.full((m, n), -1, dtype=np.int64)
+        out[:, 0] = first
+        return out
     # Only the nearest few locations can name the first n places (copies share a place): sort
     # those, and the whole row only where they name too few.
-    k = min(d.shape[1], 8 * n)
-    near = np.argpartition(d, k - 1, axis=1)[:, :k] if k < d.shape[1] else np.tile(np.arange(d.shape[1]), (len(d), 1))
-    ranked = np.full((len(d), n), -1, dtype=np.int64)
-    for q in range(len(d)):
-        seen = [int(first[q])]
-        row = near[q][np.argsort(d[q, near[q]], kind="stable")]
-        if len(np.unique(places[row])) < n:
-            row = np.argsort(d[q], kind="stable")
-        for loc in row:
-            if not np.isfinite(d[q, loc]) or len(seen) == n:
-                break
-            p = int(places[loc])
-            if p not in seen:
-                seen.append(p)
-        ranked[q, : len(seen)] = seen
+    k = min(n_loc, 8 * n)
+    near = np.argpartition(d, k - 1, axis=1)[:, :k] if k < n_loc else np.tile(np.arange(n_loc), (m, 1))
+    order = np.take_along_axis(near, np.argsort(np.take_along_axis(d, near, axis=1), axis=1, kind="stable"), axis=1)
+    order_places = places[order]
+    distinct = np.sort(order_places, axis=1)
+    short = 1 + np.count_nonzero(distinct[:, 1:] != distinct[:, :-1], axis=1) < n
+    ranked = _new_places(order_places, np.isfinite(np.take_along_axis(d, order, axis=1)), first, n)
+    if short.any():  # rare: the whole row, sorted
+        full = np.argsort(d[short], axis=1, kind="stable")
+        ranked[short] = _new_places(places[full], np.isfinite(np.take_along_axis(d[short], full, axis=1)),
+                                    first[short], n)
     return ranked
 
 
@@ -132,16 +183,23 @@ def _sequence_answers(distances: np.ndarray, places: np.ndarray, length: int, co
     summed along SeqSLAM's velocities (experiments/sequence_read.py). Score: minus the margin of
     the best place over the best one outside it (lower = more confident)."""
     written = np.flatnonzero(places >= 0)
-    rows, locs, weights = nearest_weighted(distances[:, written], DEFAULT_K_PER_COPY * int(copies), True)
+    k = DEFAULT_K_PER_COPY * int(copies)
+    parts = []
+    for block in _row_blocks(len(distances), len(written)):  # no (frames, written) copy at once
+        rows, locs, weights = nearest_weighted(distances[block][:, written], k, True)
+        parts.append((rows + block.start, locs, weights))
+    rows, locs, weights = (np.concatenate(a) for a in zip(*parts, strict=True)) if parts else (
+        np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
     codes = (np.arange(len(written) + 1, dtype=np.int64), places[written], np.ones(len(written)))
     votes = place_votes(codes, rows, locs, weights, len(distances), n_places)
-    read = sequence_read(votes, length, top=min(TOP_N, n_places))
-    return read.top.astype(np.int64), -read.margin.astype(np.float64)
+    top, margin = sequence_top(votes, length, top=min(TOP_N, n_places))
+    return top.astype(np.int64), -margin.astype(np.float64)
 
 
 def baseline_answers(method: str, learnt: Sequence, test: Sequence, learnt_codes: np.ndarray,
                      test_codes: np.ndarray, numbers: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(ranked (frames, TOP_N), score per frame) of one baseline on one test run."""
+    """(ranked (frames, TOP_N), score per frame) of one baseline on one test run, computed afresh
+    (the reference :func:`route_baselines` must agree with)."""
     n = min(TOP_N, len(learnt))
     if method == "sad":
         return ranked_from_matrix(sad_matrix(test.fields["image"], learnt.fields["image"]), n)
@@ -158,6 +216,74 @@ def baseline_answers(method: str, learnt: Sequence, test: Sequence, learnt_codes
     _, _, scores = seqslam(d, ds=ds, return_scores=True)
     # A (q, r) with no line of length ds into the route scores inf: rank it last.
     return ranked_from_matrix(np.where(np.isfinite(scores), scores, np.finfo(np.float64).max), n)
+
+
+def _content_key(*parts: np.ndarray | str) -> str:
+    """sha256 of strings and arrays (dtype, shape and bytes): what a baseline's answer depends on."""
+    digest = hashlib.sha256()
+    for part in parts:
+        if isinstance(part, str):
+            digest.update(b"s" + part.encode() + b"\0")
+            continue
+        a = np.ascontiguousarray(part)
+        digest.update(f"a{a.dtype.str}|{a.shape}".encode() + b"\0")
+        digest.update(a.reshape(-1).view(np.uint8))
+    return digest.hexdigest()
+
+
+def clear_baseline_cache() -> None:
+    """Forget every cached baseline answer (tests; a long-lived process short of memory)."""
+    _BASELINE_CACHE.clear()
+
+
+def route_baselines(methods: list[str] | tuple[str, ...], learnt: Sequence, test: Sequence,
+                    learnt_codes: np.ndarray, test_codes: np.ndarray,
+                    numbers: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """:func:`baseline_answers` of every method in `methods`, the same numbers, computed once per
+    process for each (method, learnt frames, test frames) and, for code-nn, the codes it compares:
+    the key is their content, so another dataset, run or layout never reuses an answer. The
+    patch-normalised SAD matrix is computed once for patch-sad and every SeqSLAM, and SeqSLAM ranks
+    its scores block by block (no (frames, frames) float64 matrix)."""
+    n = min(TOP_N, len(learnt))
+    images = None
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    patched: np.ndarray | None = None
+    for method in methods:
+        if images is None:  # one hash of each run's frames per call, shared by its methods
+            images = _content_key(learnt.fields["image"], test.fields["image"])
+        inputs = [images]
+        if method == "code-nn":
+            if numbers:
+                inputs += ["numbers", _content_key(learnt_codes, test_codes)]
+            else:
+                learnt_packed, test_packed = np.packbits(learnt_codes, axis=1), np.packbits(test_codes, axis=1)
+                inputs += ["bits", _content_key(learnt_packed, test_packed)]
+        key = _content_key(method, str(n), *inputs)
+        if key in _BASELINE_CACHE:
+            _BASELINE_CACHE.move_to_end(key)
+            ranked, best = _BASELINE_CACHE[key]
+            out[method] = (ranked.copy(), best.copy())
+            continue
+        if method == "sad":
+            answer = ranked_from_matrix(sad_matrix(test.fields["image"], learnt.fields["image"]), n)
+        elif method == "code-nn":
+            if numbers:
+                d = sad_matrix(test_codes[:, None, :].astype(np.float64), learnt_codes[:, None, :].astype(np.float64))
+            else:
+                d = hamming_matrix(test_packed, learnt_packed)
+            answer = ranked_from_matrix(d, n)
+        else:
+            if patched is None:
+                patched = sad_matrix(patch_normalise(test.fields["image"]), patch_normalise(learnt.fields["image"]))
+            if method == "patch-sad":
+                answer = ranked_from_matrix(patched, n)
+            else:
+                answer = seqslam_ranked(patched, n, ds=int(method.split("-")[1]))
+        _BASELINE_CACHE[key] = (answer[0].copy(), answer[1].copy())
+        while len(_BASELINE_CACHE) > BASELINE_CACHE_ENTRIES:
+            _BASELINE_CACHE.popitem(last=False)
+        out[method] = answer
+    return out
 
 
 def score_runs(per_run: dict[str, dict[str, tuple[np.ndarray, np.ndarray, Truth]]], *, frames: int,
@@ -200,15 +326,20 @@ def place_recognition(case: Case, dataset: Dataset, learn: int, tests: list[int]
         seq = dataset.sequences[t]
         truth = run_truth(spec, dataset, learn, t)
         places = location_places(memory, codec)
-        closest_place = places[np.argmin(np.where(places[None, :] >= 0, distances, np.inf), axis=1)]
-        score = np.where(places[None, :] >= 0, distances, np.inf).min(axis=1).astype(np.float64)
+        closest_place = np.empty(len(distances), dtype=places.dtype)
+        score = np.empty(len(distances), dtype=np.float64)
+        for block in _row_blocks(len(distances), distances.shape[1]):
+            masked = np.where(places[None, :] >= 0, distances[block], np.inf)
+            closest_place[block] = places[np.argmin(masked, axis=1)]
+            score[block] = masked.min(axis=1).astype(np.float64)
         answers = {"sdm": (sdm_ranking(distances, places, predicted), score, truth)}
         if case.protocol.predict == "read":
             answers["sdm-closest"] = (sdm_ranking(distances, places, closest_place), score, truth)
         for length in case.protocol.sequence:
             answers[f"sequence-{length}"] = (*_sequence_answers(distances, places, length, memory.copies, len(learnt)), truth)
+        baselines = route_baselines(case.protocol.baselines, learnt, seq, stored[:, sel], items[:, sel], numbers)
         for method in case.protocol.baselines:
-            ranked, best = baseline_answers(method, learnt, seq, stored[:, sel], items[:, sel], numbers)
+            ranked, best = baselines[method]
             answers[method] = (ranked, best.astype(np.float64), truth)
         per_run[seq.label] = answers
     scored = score_runs(per_run, frames=spec.frames, n_ref=len(learnt))

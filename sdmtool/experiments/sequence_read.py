@@ -378,6 +378,46 @@ def sequence_read(votes: np.ndarray, length: int = 10, *,
                         top=ranked.astype(np.int64), velocity=vel[rows, best], scores=scores)
 
 
+# Frames per block of sequence_top: its (block, places) float64 score arrays stay near this size.
+_TOP_BLOCK_CELLS = 2_000_000
+
+
+def sequence_top(votes: np.ndarray, length: int = 10, *,
+                 velocities: Sequence[float] = DEFAULT_VELOCITIES, exclude: int = 2,
+                 top: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """(top, margin) of :func:`sequence_read` on raw votes, the same numbers, block by block of
+    frames: each block reads its own frames and the length - 1 before them (the terms a causal
+    line reaches), so no (n_frames, n_places) score, velocity or ranking matrix exists at once
+    (three of them are 2.4 GB on a 10,000-frame route), and the top places come from a partition
+    rather than a sort of every row."""
+    from sdmtool.experiments.baselines import ranked_from_matrix  # numba: only when a read needs it
+
+    votes = np.asarray(votes, dtype=np.float64)
+    if votes.ndim != 2 or votes.shape[1] == 0:
+        raise SequenceReadError(f"votes must be (n_frames, n_places) with places, got {votes.shape}.")
+    if length < 1:
+        raise SequenceReadError(f"sequence length must be >= 1 frame, got {length}.")
+    n_q, n_p = votes.shape
+    n_top = min(int(top), n_p)
+    ranked = np.empty((n_q, n_top), dtype=np.int64)
+    margin = np.empty(n_q, dtype=np.float64)
+    places = np.arange(n_p)
+    step = max(1, _TOP_BLOCK_CELLS // n_p)
+    for q0 in range(0, n_q, step):
+        q1 = min(n_q, q0 + step)
+        h0 = max(0, q0 - (length - 1))
+        scores = sequence_scores(votes[h0:q1], length, velocities)[0][q0 - h0:]
+        rows = np.arange(q1 - q0)
+        best = np.argmax(scores, axis=1)
+        score = scores[rows, best]
+        outside = np.where(np.abs(places[None, :] - best[:, None]) > exclude, scores, -np.inf)
+        margin[q0:q1] = score - outside.max(axis=1)
+        if n_top:
+            # The n lowest of -scores, ties by the lower place: a stable sort's first n_top.
+            ranked[q0:q1] = ranked_from_matrix(-scores, n_top)[0]
+    return ranked, margin
+
+
 # ----------------------------------------------------------------------------- route helpers
 
 

@@ -590,15 +590,26 @@ class SDM:
             _fail("memory read() takes one cue; use read_many() for several.")
         return self._recall(self._scan(self._addresses_of(vectors)))[0]
 
-    def read_many(self, cues) -> list[Recall]:
-        """One Recall per cue; the distances are scanned in blocked batches."""
+    def read_many(self, cues, *, read_out: bool = True, distances: np.ndarray | None = None) -> list[Recall]:
+        """One Recall per cue; the distances are scanned in blocked batches.
+
+        read_out=False skips the read-out of the activated locations (each Recall's ``data`` is
+        then its ``closest``), for a caller that uses only the closest location: that read-out
+        sums every activated row, N x N row sums for a replay whose radius reaches most of it.
+        distances: the cues' rows of :meth:`distances_many`, when the caller has them already
+        (the same numbers): then they are not scanned again."""
         vectors = self._as_vectors(cues, "cues")
+        if distances is not None and distances.shape != (vectors.shape[0], self.n_locations_):
+            _fail(f"memory read_many() distances must be (cues, locations) = {(vectors.shape[0], self.n_locations_)}, "
+                  f"got {distances.shape}.")
         recalls = []
         for s in range(0, vectors.shape[0], SCAN_BATCH):
-            recalls.extend(self._recall(self._scan(self._addresses_of(vectors[s: s + SCAN_BATCH]))))
+            d = (self._scan(self._addresses_of(vectors[s: s + SCAN_BATCH])) if distances is None
+                 else np.ascontiguousarray(distances[s: s + SCAN_BATCH]))
+            recalls.extend(self._recall(d, read_out))
         return recalls
 
-    def _recall(self, d: np.ndarray) -> list[Recall]:
+    def _recall(self, d: np.ndarray, read_out: bool = True) -> list[Recall]:
         """One Recall per row of the (m, n_locations_) distance block ``d``: activation and
         read-out for the whole block in a few kernel calls (kernels.activate_many ...)."""
         n = self.n_locations_
@@ -617,7 +628,8 @@ class SDM:
         threads = m > 1 and kernels.use_threads(self._addresses[:n].size * m)
         activate = kernels.activate_many_parallel if threads else kernels.activate_many
         held, starts, n_held, n_active, fallback = activate(d, radii, limit, writes)
-        data, closest = self._read_outs(held, starts, n_held, threads)
+        # Without the read-out, each query reads its first (nearest) held row alone: its closest.
+        data, closest = self._read_outs(held, starts, n_held if read_out else np.minimum(n_held, 1), threads)
         recalls = []
         for j in range(m):
             rows = held[starts[j]: starts[j] + n_held[j]]

@@ -499,8 +499,10 @@ class ShardedSDM:
             raise MemoryParameterError("memory read() takes one cue; use read_many() for several.")
         return self.read_many(vectors)[0]
 
-    def read_many(self, cues) -> list[Recall]:
-        """One Recall per cue, as :meth:`SDM.read_many` gives, block by block."""
+    def read_many(self, cues, *, read_out: bool = True, distances: np.ndarray | None = None) -> list[Recall]:
+        """One Recall per cue, as :meth:`SDM.read_many` gives, block by block (``read_out`` and
+        ``distances`` are SDM's: here the shards scan and send their sums either way, and
+        ``data`` is always the read-out)."""
         m = self._memory
         vectors = m._as_vectors(cues, "cues")
         self._send_queued()
