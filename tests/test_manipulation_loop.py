@@ -174,7 +174,9 @@ def test_a_stalled_loop_shows_in_table_iv_and_the_findings(scripted, tmp_path):
     assert "reached_end" in lines["case"]
     assert lines["encoding=arithmetic"].rstrip().endswith("0 of 1, starts 1 of 2")
     assert lines["encoding=nbc"].rstrip().endswith("1 of 1, starts 2 of 2")
-    assert "warning: encoding=arithmetic: 1 of 2 start position(s) did not reach the end of the trajectory (starts#0)" in result.output
+    # ... and where and why each loop that stopped short stopped (issue 36).
+    assert ("warning: encoding=arithmetic: 1 of 2 start position(s) did not reach the end of the trajectory "
+            "(starts#0: stuck at index 9 (the same item recalled again from step 3 on))") in result.output
     result = runner.invoke(main, ["report", str(tmp_path / "results" / "stall"), "--out", str(tmp_path / "reports"), "--format", "md,csv"])
     assert result.exit_code == 0, result.output
     with open(tmp_path / "reports" / "table4.csv") as f:
