@@ -1,10 +1,11 @@
 """The README's own-recordings flows run as written: every shell block marked `README-test`, in
 order, line by line, in a fresh folder holding small recordings this test writes (a navigation
-route and a 7-joint arm under the file names the README uses). Each flow ends in a report, and
+route, a 7-joint arm and a place-recognition benchmark folder under the names the README uses;
+the benchmark's recall is checked against plain numpy on gt.npy). Each flow ends in a report, and
 neither the run nor the report warns that the memory is not doing its job (no fallback, no crowded
 radius, no stalled loop), so the README cannot drift from the tool.
 
-Slow (marked): two whole flows, six cases each, through the process pool; about 25 s and 17 s on
+Slow (marked): three whole flows, six cases each, through the process pool; about 25 s and 17 s on
 the shared 2-core AMD EPYC development machine, numba's cache warm (2 to 3 min cold) (`-m "not slow"` leaves them out)."""
 
 from __future__ import annotations
@@ -58,15 +59,46 @@ def arm(folder: Path, frames: int = 40) -> None:
         write_recording(folder / f"{name}.bag", messages, fmt="rosbag1")
 
 
+def places(folder: Path, frames: int = 16, size: tuple[int, int] = (24, 32)) -> None:
+    """places/: reference/ and query/ PNG frames of one walk of views (the queries noisier and one
+    frame on) and gt.npy: query q is at reference q + 1 and q + 2."""
+    import cv2
+
+    rng = np.random.default_rng(2)
+    views = (np.cumsum(rng.integers(-25, 26, (frames + 2, *size)), axis=0) + 128).clip(0, 255)
+    for name, first, noise in (("reference", 0, 0), ("query", 1, 3)):
+        (folder / "places" / name).mkdir(parents=True)
+        for k in range(frames):
+            grey = (views[first + k] + rng.integers(-noise, noise + 1, size)).clip(0, 255).astype(np.uint8)
+            cv2.imwrite(str(folder / "places" / name / f"{k:03d}.png"), grey)
+    rows = np.empty(frames - 2, dtype=object)
+    for q in range(frames - 2):
+        rows[q] = (q, [q + 1, q + 2])
+    np.save(folder / "places" / "gt.npy", rows, allow_pickle=True)
+
+
+def independent_recall(folder: Path) -> float:
+    """SAD nearest neighbour's recall@1 by plain numpy on the dataset's frames and gt.npy."""
+    from sdmtool.dataset import load_dataset
+
+    ds = load_dataset(folder / "datasets" / "places")
+    ref, query = (s.fields["image"].astype(np.int64) for s in ds.sequences)
+    truth = {int(q): set(map(int, r)) for q, r in np.load(folder / "places" / "gt.npy", allow_pickle=True)}
+    best = np.abs(query[:, None] - ref[None]).sum(axis=(2, 3)).argmin(axis=1)
+    return float(np.mean([best[q] in refs for q, refs in truth.items()]))
+
+
 WARNINGS = ("fell back to the nearest location", "more than half", "did not reach the end", "stopped before")
+FLOWS = {"navigation": ("route", route), "arm": ("arm", arm), "benchmark": ("places", places)}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("flow, report", [("navigation", "route"), ("arm", "arm")])
-def test_the_readme_flow_runs_as_written(tmp_path, monkeypatch, flow, report):
+@pytest.mark.parametrize("flow", list(FLOWS))
+def test_the_readme_flow_runs_as_written(tmp_path, monkeypatch, flow):
     blocks = marked_blocks()
-    assert set(blocks) == {"navigation", "arm"}, "the README's marked blocks changed"
-    (route if flow == "navigation" else arm)(tmp_path)
+    assert set(blocks) == set(FLOWS), "the README's marked blocks changed"
+    report, make = FLOWS[flow]
+    make(tmp_path)
     monkeypatch.chdir(tmp_path)
     outputs = []
     for line in blocks[flow]:
@@ -80,3 +112,11 @@ def test_the_readme_flow_runs_as_written(tmp_path, monkeypatch, flow, report):
     assert not (tmp_path / "reports" / report / "table4.md").exists()
     table = (tmp_path / "reports" / report / "results.md").read_text()
     assert not [w for w in WARNINGS if w in table], table
+    if flow == "benchmark":  # the recall it reports is the plain numpy one, against gt.npy
+        record = next((tmp_path / "results" / "places").glob("*.json")).read_text()
+        import json
+
+        sad = json.loads(record)["metrics"]["localisation"]["methods"]["sad"]
+        assert sad["n_with_truth"] == 14
+        assert sad["recall@1"] == pytest.approx(independent_recall(tmp_path))
+        assert "nearest neighbour, SAD" in (tmp_path / "reports" / "places" / "localisation.md").read_text()
