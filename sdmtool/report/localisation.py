@@ -16,6 +16,7 @@ import pandas as pd
 
 from sdmtool.experiments.metrics import wilson_interval
 from sdmtool.paper.reference import PAPER_MODE
+from sdmtool.report.table_files import markdown_table, write_table_files
 from sdmtool.results.files import CaseResult
 
 SDM_METHODS = ("sdm", "sdm-closest", "sequence-10", "sequence-30")
@@ -98,24 +99,16 @@ def _render(frame: pd.DataFrame, fmt: str) -> str:
     if fmt == "csv":
         return frame.to_csv(index=False, float_format="%.6g")
     if fmt == "md":
-        header = "| " + " | ".join(shown.columns) + " |\n| " + " | ".join("---" for _ in shown.columns) + " |\n"
-        body = "".join("| " + " | ".join(str(v) for v in row) + " |\n" for row in shown.astype(str).values.tolist())
-        return header + body
+        return markdown_table(shown)
     return shown.to_latex(index=False)
 
 
 def write_localisation_report(results: list[CaseResult], out_dir: Path, formats: list[str], *, plots: bool) -> list[Path]:
     """`localisation.<fmt>` and, with plots, `localisation_pr_<k>.png` per route."""
-    from sdmtool.atomic import atomic_write_bytes
-
     table = localisation_table(results)
     if table.empty:
         return []
-    written = []
-    for fmt in formats:
-        path = out_dir / f"localisation.{fmt}"
-        atomic_write_bytes(path, _render(table, fmt).encode())
-        written.append(path)
+    written = write_table_files(table, "localisation", _render, out_dir, formats)
     if plots:
         written += _pr_figures(with_truth(results), out_dir)
     return written

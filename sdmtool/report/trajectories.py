@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from sdmtool.paper.reference import PAPER_MODE
+from sdmtool.report.table_files import markdown_table, write_table_files
 from sdmtool.results.files import CaseResult
 
 METHOD_NAMES = {"dmp": "DMP", "promp": "ProMP", "gmr": "GMR"}
@@ -92,24 +93,16 @@ def _render(frame: pd.DataFrame, fmt: str) -> str:
                 f"point within {tolerance} deg of the last learnt joint state. DTW: the warping path's summed cost over "
                 f"the learnt steps. Start offset: the start's distance to the learnt start, a floor under the Fréchet "
                 f"distance. Largest step: the largest joint-space step of a trajectory. Means over the starts.\n\n")
-        header = "| " + " | ".join(shown.columns) + " |\n| " + " | ".join("---" for _ in shown.columns) + " |\n"
-        body = "".join("| " + " | ".join(str(v) for v in row) + " |\n" for row in shown.astype(str).values.tolist())
-        return note + header + body
+        return note + markdown_table(shown)
     return shown.to_latex(index=False)
 
 
 def write_trajectory_report(results: list[CaseResult], out_dir: Path, formats: list[str], *, plots: bool) -> list[Path]:
     """`trajectories.<fmt>` and, with plots, `trajectories_<arm>.png/.pdf` per arm."""
-    from sdmtool.atomic import atomic_write_bytes
-
     table = trajectory_table(results)
     if table.empty:
         return []
-    written = []
-    for fmt in formats:
-        path = out_dir / f"trajectories.{fmt}"
-        atomic_write_bytes(path, _render(table, fmt).encode())
-        written.append(path)
+    written = write_table_files(table, "trajectories", _render, out_dir, formats)
     if plots:
         written += _overlay_figures(with_trajectories(results), out_dir)
     return written
