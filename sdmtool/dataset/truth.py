@@ -82,7 +82,7 @@ def _indices(path: Path, where: str, value: object) -> np.ndarray:
     except (TypeError, ValueError):
         arr = np.array([value], dtype=object)
     if len(arr) and (arr.dtype.kind not in "iuf" or (arr.dtype.kind == "f" and not np.all(np.isfinite(arr) & (arr == np.round(arr))))):
-        raise RecordingError(f"{path}, {where}: {value!r} is not integer indices; expected (query, [reference indices]) with whole numbers")
+        raise RecordingError(f"{path}, {where}: {value!r} is not integer indices; expected integer indices, (query, [reference indices]) with whole numbers")
     return arr.astype(np.int64)
 
 
@@ -128,28 +128,36 @@ def _csv_rows(path: Path) -> tuple[list[tuple[str, int, np.ndarray]], str]:
         try:
             rows.append((f"line {line}", int(head), np.array([int(t) for t in tokens], dtype=np.int64)))
         except ValueError:
-            raise RecordingError(f"{path}, line {line}: {','.join(fields)!r} is not integer indices; expected query,references such as 3,10 11 12") from None
+            raise RecordingError(f"{path}, line {line}: {','.join(fields)!r} is not integer indices; expected integer indices, query,references such as 3,10 11 12") from None
     return rows, "csv rows"
+
+
+def truth_file_lists(path: Path, n_query: int, n_ref: int, queries: str, references: str) -> tuple[list[np.ndarray | None], str]:
+    """Per query frame, its sorted reference indices (None where the file names it not), and the
+    file's layout. `queries` and `references` say what the indices count, for the messages (e.g.
+    "frames in query/"). Every problem is one RecordingError naming the file and row or line."""
+    if path.stat().st_size == 0:
+        raise RecordingError(f"{path}: file is empty (0 bytes); expected ground truth, {EXPECTED_NPY} (.npy) or rows query,references (.csv)")
+    rows, layout = _npy_rows(path, n_query, n_ref) if path.suffix.lower() == ".npy" else _csv_rows(path)
+    if not rows:
+        raise RecordingError(f"{path}: holds no rows; expected one row per query of the {n_query} {queries}")
+    lists: list[np.ndarray | None] = [None] * n_query
+    for where, q, refs in rows:
+        if not 0 <= q < n_query:
+            raise RecordingError(f"{path}, {where}: query index {q} is out of range; expected 0 to {n_query - 1} ({n_query} {queries})")
+        if lists[q] is not None:
+            raise RecordingError(f"{path}, {where}: query index {q} is repeated; expected one row per query")
+        bad = refs[(refs < 0) | (refs >= n_ref)]
+        if len(bad):
+            raise RecordingError(f"{path}, {where}: reference index {bad[0]} is out of range; expected 0 to {n_ref - 1} ({n_ref} {references})")
+        lists[q] = np.unique(refs)
+    return lists, layout
 
 
 def read_truth(path: Path, n_query: int, n_ref: int, query_folder: Path, reference_folder: Path) -> Truth:
     """The truth file of a benchmark whose query folder has `n_query` frames and reference folder
     `n_ref` (indices count frames in natural order from 0)."""
-    if path.stat().st_size == 0:
-        raise RecordingError(f"{path}: file is empty (0 bytes); expected ground truth, {EXPECTED_NPY} (.npy) or rows query,references (.csv)")
-    rows, layout = _npy_rows(path, n_query, n_ref) if path.suffix.lower() == ".npy" else _csv_rows(path)
-    if not rows:
-        raise RecordingError(f"{path}: holds no rows; expected one row per query frame of {query_folder}")
-    lists: list[np.ndarray | None] = [None] * n_query
-    for where, q, refs in rows:
-        if not 0 <= q < n_query:
-            raise RecordingError(f"{path}, {where}: query index {q} is out of range; expected 0 to {n_query - 1} ({n_query} frames in {query_folder})")
-        if lists[q] is not None:
-            raise RecordingError(f"{path}, {where}: query index {q} is repeated; expected one row per query")
-        bad = refs[(refs < 0) | (refs >= n_ref)]
-        if len(bad):
-            raise RecordingError(f"{path}, {where}: reference index {bad[0]} is out of range; expected 0 to {n_ref - 1} ({n_ref} frames in {reference_folder})")
-        lists[q] = np.unique(refs)
+    lists, layout = truth_file_lists(path, n_query, n_ref, f"frames in {query_folder}", f"frames in {reference_folder}")
     width = max(1, max((len(t) for t in lists if t is not None), default=0))
     padded = np.full((n_query, width), PAD, np.int64)
     for q, refs in enumerate(lists):

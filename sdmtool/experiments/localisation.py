@@ -13,14 +13,14 @@ true place; a query without one whose best match is accepted counts as a false p
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from sdmtool.errors import DatasetError
+from sdmtool.dataset.truth import truth_file_lists
+from sdmtool.errors import DatasetError, RecordingError
 
 Truth = list[np.ndarray]
 
@@ -120,11 +120,12 @@ def truth_by_alignment(n_query: int, n_ref: int, *, frames: int) -> Truth:
 
 
 def truth_from_file(path: str | Path, n_query: int, n_ref: int) -> Truth:
-    """Read ground truth in the common place-recognition layouts.
+    """Read ground truth in the common place-recognition layouts, with the benchmark ingest's own
+    reader (`sdmtool/dataset/truth.py`):
 
     - ``.npy``: an object array of (query, [reference indices]) rows (1-D of pairs, or 2 columns),
       as VPR-Bench ships; or a boolean (n_query, n_ref) matrix, True where the frames match.
-      Object arrays are pickles: numpy runs code from them, so read only files you trust.
+      Object arrays are read with an unpickler that loads numpy arrays and nothing else.
     - ``.csv``: one row per query, ``query,references``, references separated by spaces or
       semicolons (empty for a query with no true place); an optional header line, blank lines
       and ``#`` comments are skipped.
@@ -135,112 +136,15 @@ def truth_from_file(path: str | Path, n_query: int, n_ref: int) -> Truth:
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"ground truth file {path} does not exist or is not a file")
-    readers = {".npy": _rows_from_npy, ".csv": _rows_from_csv}
-    reader = readers.get(path.suffix.lower())
-    if reader is None:
+    if path.suffix.lower() not in (".npy", ".csv"):
         raise DatasetError(f"ground truth file {path} must end in .npy or .csv, "
                            f"got {path.suffix or 'no suffix'!r}")
-    rows = reader(path, n_query, n_ref)
-    truth: list[np.ndarray | None] = [None] * n_query
-    for where, query, refs in rows:
-        if not 0 <= query < n_query:
-            raise DatasetError(f"ground truth file {path} {where}: query index {query} is out of "
-                               f"range, expected 0 to {n_query - 1} ({n_query} test frames)")
-        if truth[query] is not None:
-            raise DatasetError(f"ground truth file {path} {where}: query index {query} is repeated, "
-                               "expected one row per query")
-        bad = refs[(refs < 0) | (refs >= n_ref)]
-        if len(bad):
-            raise DatasetError(f"ground truth file {path} {where}: reference index {bad[0]} is out "
-                               f"of range, expected 0 to {n_ref - 1} ({n_ref} learnt frames)")
-        truth[query] = np.unique(refs)
+    try:
+        lists, _ = truth_file_lists(path, n_query, n_ref, "test frames", "learnt frames")
+    except RecordingError as err:
+        raise DatasetError(str(err)) from None
     empty = np.zeros(0, dtype=np.int64)
-    return [empty.copy() if t is None else t for t in truth]
-
-
-def _as_indices(value: object, path: Path, where: str) -> np.ndarray:
-    # VPR-Bench rows hold a list, an array or a bare int; floats are accepted only when whole.
-    try:
-        arr = np.atleast_1d(np.asarray(value)).ravel()
-    except (TypeError, ValueError):
-        arr = None
-    if arr is None or arr.dtype == object or arr.dtype.kind == "b" or (
-            len(arr) and arr.dtype.kind not in "iuf"):
-        raise DatasetError(f"ground truth file {path} {where}: expected integer indices, "
-                           f"got {value!r}")
-    if arr.dtype.kind == "f" and not (np.isfinite(arr).all() and np.all(arr == np.round(arr))):
-        raise DatasetError(f"ground truth file {path} {where}: expected integer indices, "
-                           f"got {value!r}")
-    return arr.astype(np.int64)
-
-
-def _rows_from_npy(path: Path, n_query: int, n_ref: int) -> list[tuple[str, int, np.ndarray]]:
-    try:
-        data = np.load(path, allow_pickle=False)
-    except ValueError:  # object arrays need pickle; try that only after the safe load failed
-        try:
-            data = np.load(path, allow_pickle=True)
-        except Exception as exc:  # any unpickling failure means a bad file
-            raise DatasetError(f"ground truth file {path} is not a readable .npy file ({exc})") from exc
-    except Exception as exc:
-        raise DatasetError(f"ground truth file {path} is not a readable .npy file ({exc})") from exc
-    if not isinstance(data, np.ndarray):
-        raise DatasetError(f"ground truth file {path} holds no array, expected (query, "
-                           "[references]) rows or a boolean (n_query, n_ref) matrix")
-    if data.dtype == np.bool_:
-        if data.shape != (n_query, n_ref):
-            raise DatasetError(f"ground truth file {path} holds a boolean matrix of shape "
-                               f"{data.shape}, expected ({n_query}, {n_ref})")
-        return [(f"row {q}", q, np.flatnonzero(data[q])) for q in range(n_query)]
-    if data.dtype != object or not (data.ndim == 1 or (data.ndim == 2 and data.shape[1] == 2)):
-        raise DatasetError(f"ground truth file {path} holds a {data.dtype} array of shape "
-                           f"{data.shape}, expected an object array of (query, [references]) rows "
-                           "or a boolean (n_query, n_ref) matrix")
-    rows = []
-    for k, row in enumerate(data):
-        where = f"row {k}"
-        try:
-            query, refs = row
-        except (TypeError, ValueError):
-            raise DatasetError(f"ground truth file {path} {where}: expected a (query, "
-                               f"[references]) pair, got {row!r}") from None
-        q = _as_indices(query, path, where)
-        if len(q) != 1:
-            raise DatasetError(f"ground truth file {path} {where}: expected one query index, "
-                               f"got {query!r}")
-        rows.append((where, int(q[0]), _as_indices(refs, path, where)))
-    return rows
-
-
-def _rows_from_csv(path: Path, n_query: int, n_ref: int) -> list[tuple[str, int, np.ndarray]]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"ground truth file {path} cannot be read as UTF-8 text ({exc})") from exc
-    rows = []
-    first = True
-    for number, fields in enumerate(csv.reader(text.splitlines()), start=1):
-        where = f"line {number}"
-        if not fields or not "".join(fields).strip() or fields[0].lstrip().startswith("#"):
-            continue
-        head = fields[0].strip()
-        if first and not head.lstrip("+-").isdigit():  # a header such as "query,references"
-            first = False
-            continue
-        first = False
-        if len(fields) > 2 and any(f.strip() for f in fields[2:]):
-            raise DatasetError(f"ground truth file {path} {where}: expected two fields "
-                               f"'query,references', got {len(fields)}")
-        refs_text = fields[1] if len(fields) > 1 else ""
-        tokens = refs_text.replace(";", " ").split()
-        try:
-            query = int(head)
-            refs = np.array([int(t) for t in tokens], dtype=np.int64)
-        except ValueError:
-            raise DatasetError(f"ground truth file {path} {where}: expected integer indices, "
-                               f"got {','.join(fields)!r}") from None
-        rows.append((where, query, refs))
-    return rows
+    return [empty.copy() if t is None else t for t in lists]
 
 
 # --- metrics ------------------------------------------------------------------------------------
