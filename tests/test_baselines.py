@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
+from sdmtool.dataset.preprocess import patch_normalise
 from sdmtool.experiments.baselines import (
     hamming_matrix,
-    patch_normalise,
     ranked_from_matrix,
     sad_matrix,
     seqslam,

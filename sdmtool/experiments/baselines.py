@@ -1,8 +1,9 @@
 """Navigation baselines on grey frames (DESIGN.md, "Localisation and trajectory metrics, and the
 baselines"): SAD nearest neighbour, patch-normalised SAD, SeqSLAM and Hamming nearest neighbour.
 
-Frames are (n, H, W) arrays (uint8 grey as recorded, or floats after patch normalisation); the
-difference matrices are (n_query, n_ref), lower = more alike. The heavy loops are numba kernels
+Frames are (n, H, W) arrays (uint8 grey as recorded, or floats after patch normalisation,
+`dataset.preprocess.patch_normalise`); the difference matrices are (n_query, n_ref), lower = more
+alike. The heavy loops are numba kernels
 over blocks of query x reference frames, so a 10,000 x 10,000 matrix of 80 x 64 frames needs no
 intermediate bigger than the result itself.
 """
@@ -14,7 +15,9 @@ from collections.abc import Iterator
 import numpy as np
 from numba import njit, prange
 
-from sdmtool.dataset.preprocess import patch_normalise  # noqa: F401 - the patch-SAD baseline's step, named here too
+from sdmtool.memory.kernels.intrinsics import (
+    popcount64,  # LLVM ctpop, as the memory's own scans count
+)
 
 # Blocks of reference frames a query block sweeps: 32 frames of 80 x 64 bytes are 160 KiB, about
 # an L2 cache, so each reference block is loaded from memory once per query block, not per query.
@@ -255,15 +258,6 @@ def _seqslam_blocks(d: np.ndarray, window: int, ds: int, v_min: float, v_max: fl
 # --- Hamming ------------------------------------------------------------------------------------
 
 
-@njit(inline="always")
-def _popcount(x):  # pragma: no cover - compiled
-    # The SWAR count; LLVM recognises the idiom and emits popcnt where the CPU has it.
-    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
-    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
-    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
-    return (x * np.uint64(0x0101010101010101)) >> np.uint64(56)
-
-
 @njit(parallel=True, cache=True)
 def _hamming(q, r, out):  # pragma: no cover - compiled
     nq, nr, nw = q.shape[0], r.shape[0], q.shape[1]
@@ -277,7 +271,7 @@ def _hamming(q, r, out):  # pragma: no cover - compiled
                 for j in range(r0, r1):
                     acc = np.uint64(0)
                     for w in range(nw):
-                        acc += _popcount(q[i, w] ^ r[j, w])
+                        acc += popcount64(q[i, w] ^ r[j, w])
                     out[i, j] = acc
 
 

@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 
 from sdmtool.dataset import Dataset, Sequence
+from sdmtool.dataset.preprocess import patch_normalise
 from sdmtool.encoding import Codec
 from sdmtool.errors import DatasetError
 from sdmtool.experiments.baselines import (
     hamming_matrix,
-    patch_normalise,
     ranked_from_matrix,
     sad_matrix,
     seqslam,
