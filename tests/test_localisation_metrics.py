@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from sdmtool.dataset.truth import truth_from_poses
 from sdmtool.errors import DatasetError
 from sdmtool.experiments.localisation import (
     chance_recall,
@@ -17,7 +18,6 @@ from sdmtool.experiments.localisation import (
     truth_by_alignment,
     truth_from_csr,
     truth_from_file,
-    truth_from_poses,
     truth_to_csr,
 )
 

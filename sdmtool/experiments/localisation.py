@@ -24,10 +24,6 @@ from sdmtool.errors import DatasetError, RecordingError
 
 Truth = list[np.ndarray]
 
-# Query blocks for the pose truth: a (block, n_ref) float64 distance block stays near 32 MiB.
-_POSE_BLOCK_CELLS = 4_000_000
-
-
 # --- the representation -------------------------------------------------------------------------
 
 
@@ -74,41 +70,6 @@ def _checked_truth(truth: Sequence[np.ndarray]) -> Truth:
 
 
 # --- truth builders -----------------------------------------------------------------------------
-
-
-def truth_from_poses(
-    query_xy: np.ndarray,
-    query_yaw_deg: np.ndarray,
-    ref_xy: np.ndarray,
-    ref_yaw_deg: np.ndarray,
-    *,
-    metres: float,
-    degrees: float,
-) -> Truth:
-    """Learnt frames within ``metres`` (Euclidean, inclusive) and ``degrees`` of heading.
-
-    The heading difference is wrapped to [-180, 180] first, so 179 and -179 degrees are 2 apart;
-    ``degrees >= 180`` ignores the heading.
-    """
-    qxy = np.asarray(query_xy, dtype=np.float64)
-    rxy = np.asarray(ref_xy, dtype=np.float64)
-    qyaw = np.asarray(query_yaw_deg, dtype=np.float64).ravel()
-    ryaw = np.asarray(ref_yaw_deg, dtype=np.float64).ravel()
-    if qxy.ndim != 2 or qxy.shape[1] != 2 or rxy.ndim != 2 or rxy.shape[1] != 2:
-        raise ValueError(f"positions must be (n, 2) arrays, got {qxy.shape} and {rxy.shape}")
-    if len(qyaw) != len(qxy) or len(ryaw) != len(rxy):
-        raise ValueError("each position needs one heading")
-    if not (metres >= 0 and degrees >= 0):
-        raise ValueError(f"metres and degrees must be >= 0, got {metres} and {degrees}")
-    truth: Truth = []
-    block = max(1, _POSE_BLOCK_CELLS // max(1, len(rxy)))
-    for start in range(0, len(qxy), block):
-        stop = min(start + block, len(qxy))
-        d2 = ((qxy[start:stop, None, :] - rxy[None, :, :]) ** 2).sum(axis=2)
-        dyaw = (qyaw[start:stop, None] - ryaw[None, :] + 180.0) % 360.0 - 180.0
-        near = (d2 <= metres * metres) & (np.abs(dyaw) <= degrees)
-        truth.extend(np.flatnonzero(row).astype(np.int64) for row in near)
-    return truth
 
 
 def truth_by_alignment(n_query: int, n_ref: int, *, frames: int) -> Truth:

@@ -19,6 +19,7 @@ import numpy as np
 
 from sdmtool.dataset import Dataset, Sequence
 from sdmtool.dataset.preprocess import patch_normalise
+from sdmtool.dataset.truth import truth_from_poses
 from sdmtool.encoding import Codec
 from sdmtool.errors import DatasetError
 from sdmtool.experiments.baselines import (
@@ -34,7 +35,6 @@ from sdmtool.experiments.localisation import (
     precision_recall,
     truth_by_alignment,
     truth_from_file,
-    truth_from_poses,
 )
 from sdmtool.experiments.sequence_read import (
     DEFAULT_K_PER_COPY,

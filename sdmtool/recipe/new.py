@@ -40,6 +40,7 @@ import json
 import math
 import os
 import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,6 +48,7 @@ import numpy as np
 
 from sdmtool import __version__
 from sdmtool.dataset import Dataset, load_dataset
+from sdmtool.dataset.truth import truth_from_poses
 from sdmtool.errors import UsageError
 
 MODES = (("bitwise", "nbc"), ("sum-code", "sum-code"), ("arithmetic", "arithmetic"))
@@ -299,36 +301,37 @@ def _pose_tolerance(truth_keys: list[str]) -> tuple[float, float] | None:
     return float(values["metres"]), float(values["degrees"])
 
 
-def nearest_neighbour_recall(dataset: Dataset, learn: str, tests: list[str], tolerance: tuple[float, float],
-                             transform=None, queries: int = RECALL_QUERIES) -> tuple[float, int]:
-    """(recall@1, frames scored) of SAD nearest neighbour on up to `queries` test frames spread over
-    the test runs, right when the learnt frame found lies within `tolerance` (metres, degrees) of
-    the test frame's pose: the patch-SAD and SAD baselines' own figure, on a sample. `transform`
-    maps (n, H, W) frames before matching (None: as stored)."""
+def nearest_neighbour_recalls(dataset: Dataset, learn: str, tests: list[str], tolerance: tuple[float, float],
+                              transforms: Sequence[Callable[[np.ndarray], np.ndarray] | None],
+                              queries: int = RECALL_QUERIES) -> tuple[list[float], int]:
+    """recall@1 of SAD nearest neighbour under each of `transforms` (a map of (n, H, W) frames
+    before matching; None: as stored), on the same up to `queries` test frames spread over the
+    test runs, right when the learnt frame found lies within `tolerance` (metres, degrees) of the
+    test frame's pose: the SAD and patch-SAD baselines' own figure, on a sample; and the frames
+    scored. Only frames with a true place count (a run of another route has none), as in the scoring."""
     runs = {s.label: s for s in dataset.sequences}
     learnt = runs[learn]
-    ref = np.ascontiguousarray(learnt.fields["image"])
-    ref = (transform(ref) if transform else ref).reshape(len(ref), -1).astype(np.int32)
     ref_pose = np.asarray(learnt.fields["pose"], dtype=np.float64)
-
-    def true_places(pose: np.ndarray) -> np.ndarray:
-        dist = np.hypot(*(ref_pose[:, :2] - pose[:2]).T)
-        turn = np.abs((ref_pose[:, 5] - pose[5] + 180.0) % 360.0 - 180.0)
-        return (dist <= tolerance[0]) & (turn <= tolerance[1])
-
-    # Only frames with a true place count (a run of another route has none), as in the scoring.
-    pooled = [(t, k) for t in tests for k in range(len(runs[t]))
-              if true_places(np.asarray(runs[t].fields["pose"][k], dtype=np.float64)).any()]
+    pooled = []  # (run, frame, its true places)
+    for t in tests:
+        pose = np.asarray(runs[t].fields["pose"], dtype=np.float64)
+        truth = truth_from_poses(pose[:, :2], pose[:, 5], ref_pose[:, :2], ref_pose[:, 5],
+                                 metres=tolerance[0], degrees=tolerance[1])
+        pooled += [(t, k, places) for k, places in enumerate(truth) if len(places)]
     if not pooled:
-        return 0.0, 0
+        return [0.0] * len(transforms), 0
     picked = [pooled[i] for i in np.unique(np.linspace(0, len(pooled) - 1, min(queries, len(pooled))).round().astype(int))]
-    hits = 0
-    for t, k in picked:
-        frame = runs[t].fields["image"][k : k + 1]
-        cue = (transform(frame) if transform else frame).reshape(1, -1).astype(np.int32)
-        best = int(np.abs(ref - cue).sum(axis=1).argmin())
-        hits += bool(true_places(np.asarray(runs[t].fields["pose"][k], dtype=np.float64))[best])
-    return hits / len(picked), len(picked)
+    recalls = []
+    for transform in transforms:
+        ref = np.ascontiguousarray(learnt.fields["image"])
+        ref = (transform(ref) if transform else ref).reshape(len(ref), -1).astype(np.int32)
+        hits = 0
+        for t, k, places in picked:
+            frame = runs[t].fields["image"][k : k + 1]
+            cue = (transform(frame) if transform else frame).reshape(1, -1).astype(np.int32)
+            hits += int(np.abs(ref - cue).sum(axis=1).argmin()) in places
+        recalls.append(hits / len(picked))
+    return recalls, len(picked)
 
 
 def _median_spacing(run) -> float | None:
@@ -398,9 +401,8 @@ def _frame_comments(dataset: Dataset, learn: str, width: int, height: int, tests
     if patched is not None and tolerance is not None and tests:
         # Ground truth decides where there is one: a test run under another light may need
         # patch normalisation that the learning run's views alone do not show.
-        plain, n = nearest_neighbour_recall(dataset, learn, tests, tolerance)
-        normed, _ = nearest_neighbour_recall(dataset, learn, tests, tolerance,
-                                             lambda f: preprocess.patch_normalised_grey(f, patch=PATCH))
+        (plain, normed), n = nearest_neighbour_recalls(
+            dataset, learn, tests, tolerance, [None, lambda f: preprocess.patch_normalised_grey(f, patch=PATCH)])
         if n:  # no test frame with a true place: the views' distinctness decides
             chosen = normed > plain + DISTINCT_MARGIN
             measured = (f"measured on {n} test frames against the poses: SAD nearest neighbour recall@1 {plain:.2f} as stored, "
