@@ -11,6 +11,7 @@ from sdmtool.experiments.baselines import (
     ranked_from_matrix,
     sad_matrix,
     seqslam,
+    seqslam_ranked,
     seqslam_velocities,
 )
 
@@ -161,3 +162,18 @@ def test_ranked_matches_a_stable_sort():
     want = np.argsort(d, axis=1, kind="stable")[:, :7]
     np.testing.assert_array_equal(ranked, want)
     np.testing.assert_array_equal(best, d.min(axis=1))
+
+
+def test_seqslam_ranked_is_the_full_score_matrix_ranked_block_by_block(monkeypatch):
+    # The blocked ranking gives what ranking seqslam's whole score matrix gives (a q with no line
+    # into the route, inf, ranked last as the largest float), in blocks of 3 queries here.
+    import sdmtool.experiments.baselines as baselines
+
+    monkeypatch.setattr(baselines, "_SEQ_BLOCK_CELLS", 3 * 23)
+    rng = np.random.default_rng(4)
+    D = rng.random((37, 23))
+    for ds in (1, 5, 10):
+        _, _, scores = seqslam(D, ds=ds, return_scores=True)
+        expected = ranked_from_matrix(np.where(np.isfinite(scores), scores, np.finfo(np.float64).max), 7)
+        got = seqslam_ranked(D, 7, ds=ds)
+        assert np.array_equal(got[0], expected[0]) and np.array_equal(got[1], expected[1]), ds

@@ -26,7 +26,6 @@ from sdmtool.experiments.baselines import (
     hamming_matrix,
     ranked_from_matrix,
     sad_matrix,
-    seqslam,
     seqslam_ranked,
 )
 from sdmtool.experiments.localisation import (
@@ -197,9 +196,11 @@ def _sequence_answers(distances: np.ndarray, places: np.ndarray, length: int, co
 
 
 def baseline_answers(method: str, learnt: Sequence, test: Sequence, learnt_codes: np.ndarray,
-                     test_codes: np.ndarray, numbers: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(ranked (frames, TOP_N), score per frame) of one baseline on one test run, computed afresh
-    (the reference :func:`route_baselines` must agree with)."""
+                     test_codes: np.ndarray, numbers: bool, *,
+                     patched: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(ranked (frames, TOP_N), score per frame) of one baseline on one test run, computed afresh.
+    `patched`: the runs' patch-normalised SAD matrix (`patched_sad`), where the caller has it
+    already (patch-sad and every SeqSLAM compare the same one)."""
     n = min(TOP_N, len(learnt))
     if method == "sad":
         return ranked_from_matrix(sad_matrix(test.fields["image"], learnt.fields["image"]), n)
@@ -209,13 +210,16 @@ def baseline_answers(method: str, learnt: Sequence, test: Sequence, learnt_codes
         else:
             d = hamming_matrix(np.packbits(test_codes, axis=1), np.packbits(learnt_codes, axis=1))
         return ranked_from_matrix(d, n)
-    d = sad_matrix(patch_normalise(test.fields["image"]), patch_normalise(learnt.fields["image"]))
+    d = patched_sad(learnt, test) if patched is None else patched
     if method == "patch-sad":
         return ranked_from_matrix(d, n)
-    ds = int(method.split("-")[1])
-    _, _, scores = seqslam(d, ds=ds, return_scores=True)
-    # A (q, r) with no line of length ds into the route scores inf: rank it last.
-    return ranked_from_matrix(np.where(np.isfinite(scores), scores, np.finfo(np.float64).max), n)
+    # SeqSLAM ranked block by block: no (frames, frames) float64 score matrix.
+    return seqslam_ranked(d, n, ds=int(method.split("-")[1]))
+
+
+def patched_sad(learnt: Sequence, test: Sequence) -> np.ndarray:
+    """SAD between the runs' patch-normalised frames (test frames x learnt frames)."""
+    return sad_matrix(patch_normalise(test.fields["image"]), patch_normalise(learnt.fields["image"]))
 
 
 def _content_key(*parts: np.ndarray | str) -> str:
@@ -239,46 +243,31 @@ def clear_baseline_cache() -> None:
 def route_baselines(methods: list[str] | tuple[str, ...], learnt: Sequence, test: Sequence,
                     learnt_codes: np.ndarray, test_codes: np.ndarray,
                     numbers: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """:func:`baseline_answers` of every method in `methods`, the same numbers, computed once per
-    process for each (method, learnt frames, test frames) and, for code-nn, the codes it compares:
-    the key is their content, so another dataset, run or layout never reuses an answer. The
-    patch-normalised SAD matrix is computed once for patch-sad and every SeqSLAM, and SeqSLAM ranks
-    its scores block by block (no (frames, frames) float64 matrix)."""
+    """:func:`baseline_answers` of every method in `methods`, computed once per process for each
+    (method, learnt frames, test frames) and, for code-nn, the codes it compares: the key is their
+    content, so another dataset, run or layout never reuses an answer. The patch-normalised SAD
+    matrix is computed once for patch-sad and every SeqSLAM."""
     n = min(TOP_N, len(learnt))
-    images = None
+    # One hash of the runs' frames per call, shared by its methods.
+    images = _content_key(learnt.fields["image"], test.fields["image"]) if methods else ""
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     patched: np.ndarray | None = None
     for method in methods:
-        if images is None:  # one hash of each run's frames per call, shared by its methods
-            images = _content_key(learnt.fields["image"], test.fields["image"])
         inputs = [images]
         if method == "code-nn":
             if numbers:
                 inputs += ["numbers", _content_key(learnt_codes, test_codes)]
-            else:
-                learnt_packed, test_packed = np.packbits(learnt_codes, axis=1), np.packbits(test_codes, axis=1)
-                inputs += ["bits", _content_key(learnt_packed, test_packed)]
+            else:  # the packed codes hash in an eighth of the time
+                inputs += ["bits", _content_key(np.packbits(learnt_codes, axis=1), np.packbits(test_codes, axis=1))]
         key = _content_key(method, str(n), *inputs)
         if key in _BASELINE_CACHE:
             _BASELINE_CACHE.move_to_end(key)
             ranked, best = _BASELINE_CACHE[key]
             out[method] = (ranked.copy(), best.copy())
             continue
-        if method == "sad":
-            answer = ranked_from_matrix(sad_matrix(test.fields["image"], learnt.fields["image"]), n)
-        elif method == "code-nn":
-            if numbers:
-                d = sad_matrix(test_codes[:, None, :].astype(np.float64), learnt_codes[:, None, :].astype(np.float64))
-            else:
-                d = hamming_matrix(test_packed, learnt_packed)
-            answer = ranked_from_matrix(d, n)
-        else:
-            if patched is None:
-                patched = sad_matrix(patch_normalise(test.fields["image"]), patch_normalise(learnt.fields["image"]))
-            if method == "patch-sad":
-                answer = ranked_from_matrix(patched, n)
-            else:
-                answer = seqslam_ranked(patched, n, ds=int(method.split("-")[1]))
+        if method not in ("sad", "code-nn") and patched is None:
+            patched = patched_sad(learnt, test)
+        answer = baseline_answers(method, learnt, test, learnt_codes, test_codes, numbers, patched=patched)
         _BASELINE_CACHE[key] = (answer[0].copy(), answer[1].copy())
         while len(_BASELINE_CACHE) > BASELINE_CACHE_ENTRIES:
             _BASELINE_CACHE.popitem(last=False)
