@@ -99,7 +99,7 @@ def write_pair(pair: Pair, out: Path, camera: Camera | None = None, *, overwrite
     contact sheets; returns the paths in `Pair.names` order."""
     camera = camera or Camera()
     names = pair.names()
-    written = []
+    recordings, sheets = [], []
     for traversal, name, sheet in ((pair.learn, names[0], names[2]), (pair.test, names[1], names[3])):
         n = traversal.n_frames
         wanted = set(np.linspace(0, n - 1, min(SHEET_VIEWS, n)).round().astype(int).tolist())
@@ -112,10 +112,9 @@ def write_pair(pair: Pair, out: Path, camera: Camera | None = None, *, overwrite
                 kept[k] = image
 
         msgs = traversal_messages(traversal, camera, keep=keep)
-        written.append(write_recording(out / name, msgs, fmt="mcap", overwrite=overwrite, presorted=True))
+        recordings.append(write_recording(out / name, msgs, fmt="mcap", overwrite=overwrite, presorted=True))
         progress.close()
         images = np.stack([kept[k] for k in sorted(kept)])
-        sheet_path = pictures.contact_sheet(images, out / sheet, scale=SHEET_SCALE, title=f"{traversal.spec.name}: {n} views, "
-                                            f"{len(images)} shown")
-        written.append(sheet_path)
-    return [written[0], written[2], written[1], written[3]]
+        sheets.append(pictures.contact_sheet(images, out / sheet, scale=SHEET_SCALE,
+                                             title=f"{traversal.spec.name}: {n} views, {len(images)} shown"))
+    return recordings + sheets
