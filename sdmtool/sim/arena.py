@@ -123,7 +123,7 @@ def wall_length(wall: int) -> float:
     return ARENA_X if wall in (0, 2) else ARENA_Y
 
 
-def _random_texture(rng: np.random.Generator, kind: str, contrast: float) -> Texture:
+def random_texture(rng: np.random.Generator, kind: str, contrast: float) -> Texture:
     """A texture whose colours differ by about `contrast` (0 = flat, 1 = black on white)."""
     base = rng.uniform(0.25, 0.75, size=3)
     if kind == "plain":
@@ -148,6 +148,42 @@ def _path_points(route: np.ndarray, spacing: float = 0.005) -> np.ndarray:
     return np.concatenate(pts)
 
 
+def smooth_field(rng: np.random.Generator, ny: int, nx: int, cell: int) -> np.ndarray:
+    """A smooth random field (ny, nx) float32 of unit spread: bilinear between coarse samples
+    `cell` texels apart, in row blocks (the season's paper, the hall's floor). The arena's own
+    floor computes the same field in float64 at once, as its shipped recordings were made."""
+    coarse = rng.normal(0.0, 1.0, size=(ny // cell + 2, nx // cell + 2))
+    yy = np.linspace(0, coarse.shape[0] - 1.001, ny)
+    xx = np.linspace(0, coarse.shape[1] - 1.001, nx)
+    y0, x0 = yy.astype(int), xx.astype(int)
+    fx = (xx - x0)[None, :]
+    out = np.empty((ny, nx), dtype=np.float32)
+    for start in range(0, ny, 512):  # in row blocks: a hall's floor has millions of texels
+        rows = slice(start, min(ny, start + 512))
+        fy = (yy[rows] - y0[rows])[:, None]
+        a, b = coarse[y0[rows]], coarse[y0[rows] + 1]
+        out[rows] = ((a[:, x0] * (1 - fx) + a[:, x0 + 1] * fx) * (1 - fy)
+                     + (b[:, x0] * (1 - fx) + b[:, x0 + 1] * fx) * fy)
+    return out
+
+
+def line_coverage(lines: list[np.ndarray], ny: int, nx: int, texel: float) -> np.ndarray:
+    """(ny, nx) float32 share of each floor texel covered by the black lines of LINE_WIDTH through
+    the points of `lines` ((n, 2) x, y in metres, dense enough to leave no gap): a disk stamped at
+    every point, its edges softened so the lines show no texel steps close to the camera."""
+    ink = np.zeros((ny, nx), dtype=np.float32)
+    radius = int(np.ceil(LINE_WIDTH / 2 / texel))
+    offsets = [(dy, dx) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)
+               if (dy * dy + dx * dx) * texel**2 <= (LINE_WIDTH / 2) ** 2]
+    for pts in lines:
+        iy = np.round(pts[:, 1] / texel).astype(int)
+        ix = np.round(pts[:, 0] / texel).astype(int)
+        for dy, dx in offsets:
+            ok = (iy + dy >= 0) & (iy + dy < ny) & (ix + dx >= 0) & (ix + dx < nx)
+            ink[iy[ok] + dy, ix[ok] + dx] = 1.0
+    return cv2.GaussianBlur(ink, (0, 0), sigmaX=0.9)
+
+
 def _floor_texture(rng: np.random.Generator, lines: list[np.ndarray], unevenness: float = 0.015) -> np.ndarray:
     """White paper with faint large-scale unevenness (standard deviation `unevenness` of the
     [0, 1] reflectance) and the black path lines drawn on it."""
@@ -160,19 +196,7 @@ def _floor_texture(rng: np.random.Generator, lines: list[np.ndarray], unevenness
     smooth = (coarse[y0][:, x0] * (1 - fy) * (1 - fx) + coarse[y0 + 1][:, x0] * fy * (1 - fx)
               + coarse[y0][:, x0 + 1] * (1 - fy) * fx + coarse[y0 + 1][:, x0 + 1] * fy * fx)
     grey = 0.93 + unevenness * smooth
-    ink = np.zeros((ny, nx), dtype=bool)
-    radius = int(np.ceil(LINE_WIDTH / 2 / FLOOR_TEXEL))
-    offsets = [(dy, dx) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)
-               if (dy * dy + dx * dx) * FLOOR_TEXEL**2 <= (LINE_WIDTH / 2) ** 2]
-    for line in lines:
-        pts = _path_points(line)
-        iy = np.round(pts[:, 1] / FLOOR_TEXEL).astype(int)
-        ix = np.round(pts[:, 0] / FLOOR_TEXEL).astype(int)
-        for dy, dx in offsets:
-            ok = (iy + dy >= 0) & (iy + dy < ny) & (ix + dx >= 0) & (ix + dx < nx)
-            ink[iy[ok] + dy, ix[ok] + dx] = True
-    # Soften the ink edges so the lines show no texel steps close to the camera.
-    coverage = cv2.GaussianBlur(ink.astype(np.float32), (0, 0), sigmaX=0.9)
+    coverage = line_coverage([_path_points(line) for line in lines], ny, nx, FLOOR_TEXEL)
     grey = grey * (1 - coverage) + 0.08 * coverage
     tint = np.array([1.0, 0.995, 0.97])  # slightly warm paper
     return np.clip(grey[:, :, None] * tint, 0.0, 1.0).astype(np.float32)
@@ -195,11 +219,11 @@ def make_arena(seed: int, lines: list[np.ndarray], *, objects: bool = True, unev
         edges = np.sort(rng.uniform(0.15, length - 0.15, size=3))
         for k, start in enumerate(np.concatenate([[0.0], edges])):
             contrast = float(rng.choice([0.15, 0.4, 0.8]))
-            texture = _random_texture(rng, str(kinds[4 * wall + k]), contrast)
+            texture = random_texture(rng, str(kinds[4 * wall + k]), contrast)
             panels.append(WallPanel(wall, float(start), texture))
 
     def tex(kind: str, contrast: float) -> Texture:
-        return _random_texture(rng, kind, contrast)
+        return random_texture(rng, kind, contrast)
 
     boxes = (
         Box((0.35, 1.80), (0.15, 0.10), 0.35, np.radians(20), tex("stripes", 0.8)),

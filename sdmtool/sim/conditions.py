@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from sdmtool.sim import scalar_math as libm
-from sdmtool.sim.arena import Arena, Box, Cylinder, Texture, WallPanel
+from sdmtool.sim.arena import Arena, Box, Cylinder, Texture, WallPanel, smooth_field
 from sdmtool.sim.camera import Light
 from sdmtool.sim.navigation import VIEW_SPACING, RunSpec
 
@@ -141,30 +141,13 @@ def season_texture(texture: Texture, rng: np.random.Generator) -> Texture:
     return ShiftedTexture(texture.kind, colours, scale, grid, du, dv)
 
 
-def _smooth_field(rng: np.random.Generator, ny: int, nx: int, cell: int) -> np.ndarray:
-    """A smooth random field (ny, nx) float32 of unit spread: bilinear between coarse samples."""
-    coarse = rng.normal(0.0, 1.0, size=(ny // cell + 2, nx // cell + 2))
-    yy = np.linspace(0, coarse.shape[0] - 1.001, ny)
-    xx = np.linspace(0, coarse.shape[1] - 1.001, nx)
-    y0, x0 = yy.astype(int), xx.astype(int)
-    fx = (xx - x0)[None, :]
-    out = np.empty((ny, nx), dtype=np.float32)
-    for start in range(0, ny, 512):  # in row blocks: a hall's floor has millions of texels
-        rows = slice(start, min(ny, start + 512))
-        fy = (yy[rows] - y0[rows])[:, None]
-        a, b = coarse[y0[rows]], coarse[y0[rows] + 1]
-        out[rows] = ((a[:, x0] * (1 - fx) + a[:, x0 + 1] * fx) * (1 - fy)
-                     + (b[:, x0] * (1 - fx) + b[:, x0 + 1] * fx) * fy)
-    return out
-
-
 def season_floor(floor: np.ndarray, texel: float, rng: np.random.Generator) -> np.ndarray:
     """The paper in another season: yellowed, new unevenness over the old, fallen leaves on it
     (ellipses of 1 to 3 cm in browns and yellows). Same dtype and size as `floor`."""
     ny, nx, _ = floor.shape
     out = np.empty_like(floor)
     paper = np.array([1.0, 0.97, 0.88], dtype=np.float32)  # yellowed
-    field = _smooth_field(rng, ny, nx, max(1, int(round(0.12 / texel))))
+    field = smooth_field(rng, ny, nx, max(1, int(round(0.12 / texel))))
     for start in range(0, ny, 512):
         rows = slice(start, min(ny, start + 512))
         shade = 1.0 + 0.04 * field[rows]

@@ -25,12 +25,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-import cv2
 import numpy as np
 
 from sdmtool.sim import scalar_math as libm
-from sdmtool.sim.arena import Arena, Box, Texture, WallPanel, _random_texture
-from sdmtool.sim.conditions import _smooth_field
+from sdmtool.sim.arena import (
+    Arena,
+    Box,
+    Texture,
+    WallPanel,
+    line_coverage,
+    random_texture,
+    smooth_field,
+)
 from sdmtool.sim.navigation import VIEW_SPACING, Route
 
 LANE_LENGTH = 6.0  # m of straight aisle
@@ -42,7 +48,6 @@ PANEL_LENGTH = (0.5, 1.3)
 HALL_TEXEL = 0.006  # m per floor texel: a 10,000-view hall's floor is about 60 MB as float16
 ROUTE_STEP = 0.01  # m between the route's samples (linear interpolation between them)
 VISIBLE_ROWS = 3
-LINE_WIDTH = 0.018  # the route's black line on the paper (m), as the arena's
 _KINDS = ("stripes", "checker", "blocks", "hstripes", "stripes", "checker", "blocks", "hstripes", "plain")
 
 
@@ -148,24 +153,15 @@ def _panels_along(rng: np.random.Generator, start: float, end: float) -> list[tu
 
 def _texture(rng: np.random.Generator) -> Texture:
     kind = str(_KINDS[int(rng.integers(len(_KINDS)))])
-    return _random_texture(rng, kind, float(rng.choice([0.15, 0.4, 0.8])))
+    return random_texture(rng, kind, float(rng.choice([0.15, 0.4, 0.8])))
 
 
 def _hall_floor(rng: np.random.Generator, size: tuple[float, float], route: Route) -> np.ndarray:
     """White paper with faint unevenness and the route drawn as a black line, float16 (ny, nx, 3)."""
     nx, ny = int(np.ceil(size[0] / HALL_TEXEL)), int(np.ceil(size[1] / HALL_TEXEL))
-    grey = 0.93 + 0.015 * _smooth_field(rng, ny, nx, int(round(0.15 / HALL_TEXEL)))
-    ink = np.zeros((ny, nx), dtype=np.float32)
+    grey = 0.93 + 0.015 * smooth_field(rng, ny, nx, int(round(0.15 / HALL_TEXEL)))
     pts = np.stack(route.at(np.arange(0.0, route.length, HALL_TEXEL / 2))[:2], axis=1)
-    iy, ix = np.round(pts[:, 1] / HALL_TEXEL).astype(int), np.round(pts[:, 0] / HALL_TEXEL).astype(int)
-    radius = int(np.ceil(LINE_WIDTH / 2 / HALL_TEXEL))
-    for dy in range(-radius, radius + 1):
-        for dx in range(-radius, radius + 1):
-            if (dy * dy + dx * dx) * HALL_TEXEL * HALL_TEXEL <= (LINE_WIDTH / 2) * (LINE_WIDTH / 2):
-                ok = (iy + dy >= 0) & (iy + dy < ny) & (ix + dx >= 0) & (ix + dx < nx)
-                ink[iy[ok] + dy, ix[ok] + dx] = 1.0
-    coverage = cv2.GaussianBlur(ink, (0, 0), sigmaX=0.9)  # soft ink edges, as the arena's lines
-    del ink
+    coverage = line_coverage([pts], ny, nx, HALL_TEXEL)
     floor = np.empty((ny, nx, 3), dtype=np.float16)
     tint = np.array([1.0, 0.995, 0.97], dtype=np.float32)  # slightly warm paper
     for start in range(0, ny, 512):
