@@ -249,6 +249,16 @@ class ReportSpec(_Strict):
     group_by: str | None = Field(None, description="a study: report the recipe's cases in groups by this case key (e.g. memory.spread), each with its own rows, findings and agreement, labelled '<recipe>, <key> <value>'")
 
 
+# The keys of each table added since results were first hashed (`Case.digest` leaves each out at
+# its default, so a case that does not use it keeps its hash and its results).
+_ADDED_SINCE_FIRST_HASH: dict[str, tuple[type[_Strict], tuple[str, ...]]] = {
+    "memory": (MemorySpec, ("calibration",)),
+    "layout": (LayoutSpec, ("patch_normalise",)),
+    "protocol": (ProtocolSpec, ("baselines", "sequence", "arm_baselines", "end_tolerance_deg")),
+    "protocol.theory": (TheorySpec, tuple(k for k in TheorySpec.model_fields if k.startswith("sequence_"))),
+}
+
+
 class Case(_Strict):
     """One fully resolved experiment: what a worker runs and what a result records."""
 
@@ -330,25 +340,14 @@ class Case(_Strict):
         canonical["memory"].pop("shards")  # sharding never changes a result: same case, same hash
         canonical["report"].pop("group_by")  # nor does how a report groups the cases
         canonical["report"].pop("paper")  # or whether it sets them beside the paper
-        if canonical["memory"]["calibration"] == "start":  # added since: the paper's rule, as before
-            canonical["memory"].pop("calibration")
         # Keys added since results were first hashed, at their defaults: the same case, the same hash.
         if canonical["truth"] is None:
             canonical.pop("truth")
-        for key in ("baselines", "sequence"):
-            if not canonical["protocol"][key]:
-                canonical["protocol"].pop(key)
-        if not canonical["protocol"]["arm_baselines"]:
-            canonical["protocol"].pop("arm_baselines")
-        if canonical["protocol"]["end_tolerance_deg"] == 1.0:
-            canonical["protocol"].pop("end_tolerance_deg")
-        theory = canonical["protocol"]["theory"]
-        for key, spec in TheorySpec.model_fields.items():
-            if key.startswith("sequence_") and theory[key] == spec.get_default(call_default_factory=True):
-                theory.pop(key)
-        layout = canonical.get("layout")
-        if layout is not None and not layout.get("patch_normalise"):
-            layout.pop("patch_normalise", None)
+        for where, (spec, keys) in _ADDED_SINCE_FIRST_HASH.items():
+            table = dotted_value(canonical, where)
+            for key in keys if table is not None else ():
+                if table[key] == spec.model_fields[key].get_default(call_default_factory=True):
+                    table.pop(key)
         text = json.dumps(canonical, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
