@@ -60,7 +60,7 @@ PANDA_JOINTS := panda_joint1,panda_joint2,panda_joint3,panda_joint4,panda_joint5
 # finish together. Their numba threads share the cores: passive OpenMP threads sleep instead of
 # spinning while the other lane's process needs the core.
 MAIN_RECIPES := table4 table4_arena replay robustness
-REPORTS := drive main table4_calibrated baselines arm_baselines family step_backs manipulation_spread panda encodings panda_closest radius theory manipulation navigation
+REPORTS := baselines drive main table4_calibrated arm_baselines family step_backs manipulation_spread panda encodings panda_closest radius theory manipulation navigation
 REPRODUCE_JOBS ?= $(shell nproc 2>/dev/null || getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
 MADE := results/.made
 # The reports are built in STAGE (.reproduce/reports) and swapped in whole at the end, keeping
@@ -94,6 +94,24 @@ reproduce: venv
 	  if [ -e reports/README.md ]; then cp -p reports/README.md $(STAGE)/README.md; fi; \
 	  if [ -d reports ]; then mv reports $(STAGE_ROOT)/previous; fi; \
 	  mv $(STAGE) reports || { mv $(STAGE_ROOT)/previous reports; exit 1; }; rm -rf $(STAGE_ROOT)
+
+# The long route of reports/baselines/ (2,000 learnt views under other conditions) is simulated,
+# not shipped (the shipped recordings stay small): rendered again only when the simulator changes,
+# kept in .cache/ between runs; it is rendered and ingested in a lane of its own beside the others.
+LONG_FRAMES := 2000
+LONG_REC := .cache/recordings/hall$(LONG_FRAMES)
+$(LONG_REC)/.made: $(wildcard sdmtool/sim/*.py) $(wildcard sdmtool/sources/write.py)
+	mkdir -p $(LONG_REC)
+	$(SDM) simulate navigation --conditions other --frames $(LONG_FRAMES) --camera 160x120 --seed 0 \
+	  --out $(LONG_REC) --force >/dev/null
+	touch $@
+
+$(MADE)/dataset-long: $(LONG_REC)/.made
+	$(SDM) ingest $(LONG_REC)/hall$(LONG_FRAMES)_learn.mcap $(LONG_REC)/hall$(LONG_FRAMES)_other.mcap \
+	  --kind navigation --out datasets/hall$(LONG_FRAMES) --force >/dev/null
+	touch $@
+
+$(MADE)/run-baselines: $(MADE)/dataset-long
 
 .PRECIOUS: $(MADE)/run-%
 $(MADE)/run-%:
@@ -150,5 +168,5 @@ calibrate-check: venv
 	$(PY) -m sdmtool.calibration.simulator --testbed paper --check
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .hypothesis results datasets/lizard datasets/lizard_paper datasets/pa10 datasets/panda datasets/conditions .reproduce
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .hypothesis results datasets/lizard datasets/lizard_paper datasets/pa10 datasets/panda datasets/conditions datasets/hall$(LONG_FRAMES) .reproduce .cache
 	find . -name __pycache__ -type d -prune -exec rm -rf {} +

@@ -180,9 +180,11 @@ def recipe_new(dataset_dir: str, out: str, force: bool, learn: str | None, tests
     the three modes with 1 and 5 copies, the runs chosen with --learn / --test (default: the first
     run learns, the others are test runs). Says on stderr which run is which and what it chose;
     prints the recipe's path."""
+    from sdmtool.experiments.manipulation import loops_reaching_end
     from sdmtool.recipe.new import write_recipe
 
-    path, written = write_recipe(dataset_dir, out, force=force, learn=learn, tests=list(tests) or None)
+    path, written = write_recipe(dataset_dir, out, force=force, learn=learn, tests=list(tests) or None,
+                                 loops=loops_reaching_end)
     for line in written.notes:  # which run is which, and the choices: stdout stays the path alone
         click.echo(line, err=True)
     click.echo(str(path))

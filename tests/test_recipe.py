@@ -66,6 +66,24 @@ memory.radius = 12
     assert {c.storage for c in arithmetic} == {"numbers"}
 
 
+def test_a_variants_own_sweep_replaces_the_recipes_for_that_variant(tmp_path):
+    text = GOOD + """
+[sweep]
+"encoding.name" = ["nbc", "sum-code", "arithmetic"]
+memory.copies = [1, 5]
+[[variant]]
+name = "a"
+[[variant]]
+name = "long"
+sweep = { "encoding.name" = ["nbc", "arithmetic"] }
+"""
+    names = [c.name for c in load_recipe(write(tmp_path, text)).cases]
+    assert len(names) == 3 * 2 + 2
+    assert [n for n in names if n.startswith("long")] == ["long_encoding=nbc", "long_encoding=arithmetic"]
+    bad = GOOD + '[[variant]]\nname = "a"\n[[variant]]\nname = "b"\nsweep = { "memory.copies" = [] }\n'
+    assert "variant[1].sweep.memory.copies: expected a non-empty list of values" in problems(tmp_path, bad)
+
+
 def test_unknown_key_gets_did_you_mean(tmp_path):
     text = GOOD.replace("copies = 1", "copis = 1")
     assert "memory.copis: unknown key (did you mean 'copies'?)" in problems(tmp_path, text)

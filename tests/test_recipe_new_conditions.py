@@ -16,6 +16,7 @@ from click.testing import CliRunner
 
 from sdmtool.cli import main
 from sdmtool.dataset import ingest
+from sdmtool.recipe.new import sequence_velocity_range
 from sdmtool.sim import conditions
 from sdmtool.sim.camera import Camera
 from sdmtool.sim.route_pairs import make_pair, write_pair
@@ -55,7 +56,7 @@ def test_recipe_new_then_run_localises_with_no_misleading_warning(tmp_path, kind
     made = cli.invoke(main, ["recipe", "new", "--dataset", str(tmp_path / kind), "--out", str(recipe)])
     assert made.exit_code == 0, made.output
     text = recipe.read_text()
-    run = cli.invoke(main, ["run", str(recipe), "--out", str(tmp_path / "results"), "-q"])
+    run = cli.invoke(main, ["run", str(recipe), "--out", str(tmp_path / "results"), "-q", "-j", "1"])
     assert run.exit_code == 0, run.output
     assert "warning:" not in run.output, run.output
     records = [json.loads(p.read_text()) for p in sorted((tmp_path / "results" / kind).glob("*.json"))]
@@ -78,3 +79,15 @@ def test_recipe_new_then_run_localises_with_no_misleading_warning(tmp_path, kind
         assert all(r["metrics"]["localisation"]["methods"]["sdm"]["n_with_truth"] == 55 for r in records)
     if kind == "wide":
         assert "ingest again with --size 80x40" in text
+    # The sequence methods follow the test run's measured speed: 1.3x (other) and 1.5x (fast) the learnt.
+    velocities = {"other": [0.8, 1.5], "fast": [0.8, 1.7]}.get(kind, [0.8, 1.2])
+    assert all(r["case"]["protocol"]["velocities"] == velocities for r in records), (kind, [r["case"]["protocol"].get("velocities") for r in records])
+    assert ("velocities = " in text) == (kind in ("other", "fast"))
+
+
+def test_the_speed_range_covers_every_test_runs_measured_speed():
+    assert sequence_velocity_range([]) == (0.8, 1.2) == sequence_velocity_range([0.95, 1.0])
+    assert sequence_velocity_range([1.3]) == (0.8, 1.5)
+    assert sequence_velocity_range([1.36, 0.55]) == (0.4, 1.6)  # outward to 0.1 on both sides
+    assert sequence_velocity_range([0.05]) == (0.1, 1.2) and sequence_velocity_range([1.06]) == (0.8, 1.3)
+    assert sequence_velocity_range([1.0002]) == (0.8, 1.2)  # jitter in the poses is no other speed

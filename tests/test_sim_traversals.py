@@ -12,7 +12,16 @@ from sdmtool.dataset import ingest, load_dataset
 from sdmtool.errors import RecordingError
 from sdmtool.sim import conditions, navigation
 from sdmtool.sim.camera import Camera, render
-from sdmtool.sim.long_route import LANE_LENGTH, lanes_for, make_hall, route_length, serpentine
+from sdmtool.sim.long_route import (
+    LANE_LENGTH,
+    LANE_WIDTH,
+    PARTITION_HEIGHT,
+    WANDER_MAX,
+    lanes_for,
+    make_hall,
+    route_length,
+    serpentine,
+)
 from sdmtool.sim.recordings import simulate_traversals
 from sdmtool.sim.route_pairs import make_pair, write_pair
 from sdmtool.sim.traversal import frame_poses
@@ -84,6 +93,43 @@ def test_the_serpentine_is_long_enough_continuous_and_inside_its_hall():
     x, y = hall.route.xy.T
     assert x.min() > 0.2 and y.min() > 0.2 and x.max() < hall.arena.size[0] - 0.2 and y.max() < hall.arena.size[1] - 0.2
     assert hall.arena.size[0] == pytest.approx(LANE_LENGTH + 2 * (0.4 + 0.4))
+
+
+def test_the_halls_route_wanders_inside_its_aisles_smoothly_and_clear_of_every_landmark():
+    hall = make_hall(2, route_length(700))
+    route = hall.route
+    straight = np.unwrap(route.heading)
+    step = np.hypot(*np.diff(route.xy, axis=0).T)
+    assert step.max() < 0.016 and np.allclose(np.diff(route.s), step, rtol=1e-4)  # s is the arc length (chords on the turns)
+    assert np.abs(route.curvature(route.s)).max() < 1 / (LANE_WIDTH / 2) + 0.1  # no bend tighter than the turns
+    assert np.abs(np.diff(straight)).max() < 0.03
+    # Along the aisles (x between the turns) the line leaves the centre line, by at most WANDER_MAX.
+    a = 0.8
+    in_aisle = (route.xy[:, 0] > a + 0.01) & (route.xy[:, 0] < a + LANE_LENGTH - 0.01)
+    lane = np.floor(route.xy[in_aisle, 1] / LANE_WIDTH)
+    offset = route.xy[in_aisle, 1] - (lane + 0.5) * LANE_WIDTH
+    assert 0.03 < np.abs(offset).max() <= WANDER_MAX + 1e-9
+    for j in np.unique(lane):
+        assert np.ptp(offset[lane == j]) > 0.02, f"aisle {j} does not wander"
+    # Landmarks on both sides of every aisle, each against a row, none within 0.1 m of the route.
+    partitions = [b for b in hall.arena.boxes if b.half[1] == 0.02]
+    landmarks = [b for b in hall.arena.boxes if b.half[1] != 0.02]
+    assert {round(b.height, 3) for b in partitions} and min(b.height for b in partitions) >= PARTITION_HEIGHT[0]
+    sides = {(int(np.floor(b.centre[1] / LANE_WIDTH)), b.centre[1] % LANE_WIDTH < LANE_WIDTH / 2) for b in landmarks}
+    n_lanes = int(round(hall.arena.size[1] / LANE_WIDTH))
+    assert sides == {(j, south) for j in range(n_lanes) for south in (True, False)}
+    for b in landmarks:
+        dx = np.maximum(np.abs(route.xy[:, 0] - b.centre[0]) - b.half[0], 0.0)
+        dy = np.maximum(np.abs(route.xy[:, 1] - b.centre[1]) - b.half[1], 0.0)
+        assert np.hypot(dx, dy).min() > 0.1
+
+
+def test_another_season_keeps_the_halls_shapes_and_changes_its_textures():
+    hall = make_hall(0, route_length(100))
+    other = conditions.season_arena(hall.arena, 0)
+    shapes = lambda arena: [(b.centre, b.half, b.height) for b in arena.boxes]  # noqa: E731
+    assert shapes(other) == shapes(hall.arena)
+    assert all(not np.array_equal(b.texture.colours, c.texture.colours) for b, c in zip(hall.arena.boxes, other.boxes, strict=True))
 
 
 def test_culling_the_hall_changes_no_pixel():

@@ -146,6 +146,14 @@ def run_manipulation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.n
     return metrics, arrays
 
 
+def loops_reaching_end(case: Case, dataset: Dataset) -> tuple[int, int]:
+    """(closed loops that reached the end of the trajectory, closed loops) of `case`: one from each
+    test run's start and one from every frame of its start runs, as `run_manipulation` runs them."""
+    metrics, _ = run_manipulation(case, dataset)
+    loops = [*metrics["runs"], *metrics["convergence"]]
+    return sum(bool(r["finished"]) for r in loops), len(loops)
+
+
 def _path(start: np.ndarray, recalled: np.ndarray) -> np.ndarray:
     """A loop's joint trajectory: the start pose, then each recalled joint vector."""
     return np.vstack([np.asarray(start, dtype=np.float64)[None], np.asarray(recalled, dtype=np.float64).reshape(-1, len(start))])

@@ -40,6 +40,7 @@ from sdmtool.experiments.sequence_read import (
     nearest_weighted,
     place_votes,
     sequence_top,
+    sequence_velocities,
 )
 from sdmtool.recipe.model import Case, TruthSpec
 
@@ -52,16 +53,6 @@ _BLOCK_CELLS = 2_000_000
 _BASELINE_CACHE: OrderedDict[str, tuple[np.ndarray, np.ndarray]] = OrderedDict()
 BASELINE_CACHE_ENTRIES = 64
 BASELINES = ("sad", "patch-sad", "seqslam-10", "seqslam-30", "code-nn")
-# What each method row means, for the report's notes.
-METHOD_NOTES = {
-    "sdm": "the case's own read-out (protocol.predict)",
-    "sdm-closest": "the learnt place of the closest location alone",
-    "sad": "nearest neighbour by the sum of absolute grey differences",
-    "patch-sad": "the same after 8x8 patch normalisation",
-    "seqslam-10": "SeqSLAM, causal, ds = 10, velocities 0.8 to 1.2, contrast window 10",
-    "seqslam-30": "SeqSLAM, causal, ds = 30",
-    "code-nn": "exact nearest neighbour on the memory's own address codes (Hamming; sums of absolute differences for numbers)",
-}
 
 
 def run_truth(spec: TruthSpec, dataset: Dataset, learn: int, test: int) -> Truth:
@@ -176,11 +167,11 @@ def _sdm_ranking_block(distances: np.ndarray, places: np.ndarray, first: np.ndar
 
 
 def _sequence_answers(distances: np.ndarray, places: np.ndarray, length: int, copies: int,
-                      n_places: int) -> tuple[np.ndarray, np.ndarray]:
+                      n_places: int, velocities: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     """The memory's own sequence read of one test run: each frame's nearest locations (3 per copy,
     weighted by distance) vote for the places they hold; the votes of the last `length` frames are
-    summed along SeqSLAM's velocities (experiments/sequence_read.py). Score: minus the margin of
-    the best place over the best one outside it (lower = more confident)."""
+    summed along `velocities` (experiments/sequence_read.py). Score: minus the margin of the best
+    place over the best one outside it (lower = more confident)."""
     written = np.flatnonzero(places >= 0)
     k = DEFAULT_K_PER_COPY * int(copies)
     parts = []
@@ -191,16 +182,17 @@ def _sequence_answers(distances: np.ndarray, places: np.ndarray, length: int, co
         np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
     codes = (np.arange(len(written) + 1, dtype=np.int64), places[written], np.ones(len(written)))
     votes = place_votes(codes, rows, locs, weights, len(distances), n_places)
-    top, margin = sequence_top(votes, length, top=min(TOP_N, n_places))
+    top, margin = sequence_top(votes, length, velocities=velocities, top=min(TOP_N, n_places))
     return top.astype(np.int64), -margin.astype(np.float64)
 
 
 def baseline_answers(method: str, learnt: Sequence, test: Sequence, learnt_codes: np.ndarray,
-                     test_codes: np.ndarray, numbers: bool, *,
-                     patched: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     test_codes: np.ndarray, numbers: bool, *, patched: np.ndarray | None = None,
+                     velocities: tuple[float, float] = (0.8, 1.2)) -> tuple[np.ndarray, np.ndarray]:
     """(ranked (frames, TOP_N), score per frame) of one baseline on one test run, computed afresh.
     `patched`: the runs' patch-normalised SAD matrix (`patched_sad`), where the caller has it
-    already (patch-sad and every SeqSLAM compare the same one)."""
+    already (patch-sad and every SeqSLAM compare the same one); `velocities`: SeqSLAM's
+    [v_min, v_max]."""
     n = min(TOP_N, len(learnt))
     if method == "sad":
         return ranked_from_matrix(sad_matrix(test.fields["image"], learnt.fields["image"]), n)
@@ -214,7 +206,7 @@ def baseline_answers(method: str, learnt: Sequence, test: Sequence, learnt_codes
     if method == "patch-sad":
         return ranked_from_matrix(d, n)
     # SeqSLAM ranked block by block: no (frames, frames) float64 score matrix.
-    return seqslam_ranked(d, n, ds=int(method.split("-")[1]))
+    return seqslam_ranked(d, n, ds=int(method.split("-")[1]), v_min=velocities[0], v_max=velocities[1])
 
 
 def patched_sad(learnt: Sequence, test: Sequence) -> np.ndarray:
@@ -241,8 +233,8 @@ def clear_baseline_cache() -> None:
 
 
 def route_baselines(methods: list[str] | tuple[str, ...], learnt: Sequence, test: Sequence,
-                    learnt_codes: np.ndarray, test_codes: np.ndarray,
-                    numbers: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+                    learnt_codes: np.ndarray, test_codes: np.ndarray, numbers: bool,
+                    velocities: tuple[float, float] = (0.8, 1.2)) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """:func:`baseline_answers` of every method in `methods`, computed once per process for each
     (method, learnt frames, test frames) and, for code-nn, the codes it compares: the key is their
     content, so another dataset, run or layout never reuses an answer. The patch-normalised SAD
@@ -259,6 +251,8 @@ def route_baselines(methods: list[str] | tuple[str, ...], learnt: Sequence, test
                 inputs += ["numbers", _content_key(learnt_codes, test_codes)]
             else:  # the packed codes hash in an eighth of the time
                 inputs += ["bits", _content_key(np.packbits(learnt_codes, axis=1), np.packbits(test_codes, axis=1))]
+        if method.startswith("seqslam"):
+            inputs += [f"velocities {velocities[0]!r} {velocities[1]!r}"]
         key = _content_key(method, str(n), *inputs)
         if key in _BASELINE_CACHE:
             _BASELINE_CACHE.move_to_end(key)
@@ -267,7 +261,8 @@ def route_baselines(methods: list[str] | tuple[str, ...], learnt: Sequence, test
             continue
         if method not in ("sad", "code-nn") and patched is None:
             patched = patched_sad(learnt, test)
-        answer = baseline_answers(method, learnt, test, learnt_codes, test_codes, numbers, patched=patched)
+        answer = baseline_answers(method, learnt, test, learnt_codes, test_codes, numbers, patched=patched,
+                                  velocities=velocities)
         _BASELINE_CACHE[key] = (answer[0].copy(), answer[1].copy())
         while len(_BASELINE_CACHE) > BASELINE_CACHE_ENTRIES:
             _BASELINE_CACHE.popitem(last=False)
@@ -325,8 +320,10 @@ def place_recognition(case: Case, dataset: Dataset, learn: int, tests: list[int]
         if case.protocol.predict == "read":
             answers["sdm-closest"] = (sdm_ranking(distances, places, closest_place), score, truth)
         for length in case.protocol.sequence:
-            answers[f"sequence-{length}"] = (*_sequence_answers(distances, places, length, memory.copies, len(learnt)), truth)
-        baselines = route_baselines(case.protocol.baselines, learnt, seq, stored[:, sel], items[:, sel], numbers)
+            answers[f"sequence-{length}"] = (*_sequence_answers(distances, places, length, memory.copies, len(learnt),
+                                                                  sequence_velocities(*case.protocol.velocities)), truth)
+        baselines = route_baselines(case.protocol.baselines, learnt, seq, stored[:, sel], items[:, sel], numbers,
+                                    tuple(case.protocol.velocities))
         for method in case.protocol.baselines:
             ranked, best = baselines[method]
             answers[method] = (ranked, best.astype(np.float64), truth)

@@ -54,6 +54,7 @@ if TYPE_CHECKING:
 ACTIVATIONS = ("memory", "nearest", "weighted")
 # SeqSLAM's velocity range (Milford and Wyeth 2012: 0.8 .. 1.2 of the reference speed), 5 steps.
 DEFAULT_VELOCITIES = (0.8, 0.9, 1.0, 1.1, 1.2)
+VELOCITY_STEP = 0.1
 # Nearest locations a frame votes with, per copy of a place: a few places' copies (1 and 10 per
 # copy did worse on the Lizard robustness runs).
 DEFAULT_K_PER_COPY = 3
@@ -297,6 +298,17 @@ def contrast_normalise(votes: np.ndarray, window: int) -> np.ndarray:
     # Relative floor: cumulative sums leave rounding residue where the window is flat.
     flat = std <= 1e-9 * np.maximum(np.abs(mean), 1.0)
     return np.where(flat, 0.0, (votes - mean) / np.where(flat, 1.0, std))
+
+
+def sequence_velocities(slowest: float, fastest: float) -> tuple[float, ...]:
+    """The hypotheses from `slowest` to `fastest` learnt places per test frame in steps of
+    VELOCITY_STEP (the last one `fastest` itself when the range is not a whole number of steps):
+    (0.8, 1.2) gives DEFAULT_VELOCITIES."""
+    if not 0 < slowest <= fastest:
+        raise SequenceReadError(f"velocities need 0 < slowest <= fastest, got {slowest} and {fastest}.")
+    n = int(np.floor((fastest - slowest) / VELOCITY_STEP + 1e-9))
+    steps = [round(slowest + VELOCITY_STEP * i, 10) for i in range(n + 1)]
+    return tuple(steps if steps[-1] >= fastest - 1e-9 else [*steps, fastest])
 
 
 def velocity_shifts(length: int, velocities: Sequence[float]) -> list[tuple[float, np.ndarray]]:

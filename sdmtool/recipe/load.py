@@ -82,8 +82,13 @@ def recipe_from_dict(raw: dict[str, Any], *, path: Path) -> Recipe:
         if (len(variants) > 1 or vname is not None) and not isinstance(vname, str):
             problems.append(f"variant[{vi}].name: expected a string naming the variant, got {vname!r}")
             vname = f"v{vi}"
+        # A variant's own sweep replaces the recipe's (a long route sweeps fewer cases).
+        variant_grid = grid
+        if "sweep" in variant:
+            variant_grid, variant_problems = _sweep_grid(variant.pop("sweep"))
+            problems += [f"variant[{vi}].{line}" for line in variant_problems]
         merged = _deep_merge(base, variant)
-        for point in grid:
+        for point in variant_grid:
             doc = copy.deepcopy(merged)
             label = _case_name(vname, point) or name
             n_cases += 1

@@ -219,7 +219,8 @@ class ProtocolSpec(_Strict):
     world_seed: int = Field(0, ge=0, description="drive: seed of the simulated arena the dataset was recorded in (`sdmtool simulate navigation --seed`)")
     testbed: Literal["arena", "paper"] = Field("arena", description="drive: the simulated testbed the dataset was recorded in (`sdmtool simulate navigation --testbed`)")
     theory: TheorySpec = Field(default_factory=TheorySpec, description="theory-activation: the checks at scale")
-    sequence: list[int] = Field(default_factory=list, description="navigation replay with a [truth]: lengths k of the memory's own sequence read (e.g. [10, 30]): each frame's k nearest locations vote for the places they hold, and the votes of the last k frames are summed along velocities 0.8 to 1.2 (Kanerva's k-fold memory; docs/localisation.md, \"The sequence read\")")
+    sequence: list[int] = Field(default_factory=list, description="navigation replay with a [truth]: lengths k of the memory's own sequence read (e.g. [10, 30]): each frame's k nearest locations vote for the places they hold, and the votes of the last k frames are summed along the velocities of `velocities` (Kanerva's k-fold memory; docs/localisation.md, \"The sequence read\")")
+    velocities: list[float] = Field(default_factory=lambda: [0.8, 1.2], min_length=2, max_length=2, description="navigation replay with sequence or SeqSLAM baselines: [slowest, fastest] learnt frames per test frame the sequence methods try (SeqSLAM's 0.8 to 1.2 by default; the memory's sequence read in steps of 0.1, SeqSLAM in whole moves over its ds frames); widen it when the test run was driven at another speed (`recipe new` measures it from the poses)")
     baselines: list[Literal["sad", "patch-sad", "seqslam-10", "seqslam-30", "code-nn"]] = Field(default_factory=list, description="navigation replay with a [truth]: the plain baselines scored on the same frames: nearest neighbour by SAD, by patch-normalised SAD, SeqSLAM (ds = 10, 30), and exact nearest neighbour on the memory's own codes")
     arm_baselines: list[Literal["dmp", "promp", "gmr"]] = Field(default_factory=list, description="manipulation closed loop: movement baselines fitted on the learnt joint trajectory and rolled out from the loops' starts (each test run's first frame, every start): DMP and ProMP (movement-primitives), Gaussian Mixture Regression (gmr); scored with the SDM's loops by reaching the end, DTW, discrete Fréchet and final error in joint degrees (docs/trajectories.md)")
     end_tolerance_deg: float = Field(1.0, gt=0, le=90, description="manipulation closed loop with arm_baselines: a trajectory reaches the end when its last point lies within this many degrees (Euclidean over the joints) of the last learnt joint state")
@@ -254,7 +255,7 @@ class ReportSpec(_Strict):
 _ADDED_SINCE_FIRST_HASH: dict[str, tuple[type[_Strict], tuple[str, ...]]] = {
     "memory": (MemorySpec, ("calibration",)),
     "layout": (LayoutSpec, ("patch_normalise",)),
-    "protocol": (ProtocolSpec, ("baselines", "sequence", "arm_baselines", "end_tolerance_deg")),
+    "protocol": (ProtocolSpec, ("baselines", "sequence", "arm_baselines", "end_tolerance_deg", "velocities")),
     "protocol.theory": (TheorySpec, tuple(k for k in TheorySpec.model_fields if k.startswith("sequence_"))),
 }
 
@@ -274,6 +275,9 @@ class Case(_Strict):
 
     @model_validator(mode="after")
     def _protocol_needs(self) -> Case:
+        slowest, fastest = self.protocol.velocities
+        if not 0 < slowest <= fastest <= 5:
+            raise ValueError(f"protocol.velocities: expected [slowest, fastest] with 0 < slowest <= fastest <= 5 learnt frames per test frame, got {self.protocol.velocities}")
         if any(k < 1 or k > 1000 for k in self.protocol.sequence):
             raise ValueError(f"protocol.sequence: expected lengths from 1 to 1000 frames, got {self.protocol.sequence}")
         if self.protocol.name != "navigation-replay" and (self.truth is not None or self.protocol.baselines or self.protocol.sequence):

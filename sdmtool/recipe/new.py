@@ -31,7 +31,12 @@ measured on the learning run, per mode in that mode's metric: half the median di
 consecutive addresses (a cue reaches its own locations but, on the median step, not the next
 one's), with the copies at half the radius from their datum, rounded down so that they always lie
 inside it (radius 1 bit: spread 0, the copies on their datum's address; a spread of 1 would put
-them at the radius itself, where the next datum's cue reaches as far).
+them at the radius itself, where the next datum's cue reaches as far). Its read-out is chosen by
+measuring, with the radius, where the caller gives a way to run a loop (`sdmtool recipe new`
+does): each mode's closed loops are run from every test run's start with 1 and 5 copies, under
+the paper's summed read at half, a third and a quarter of the step, then under the closest
+location's, until one reaches the end from every start (`ARM_CHOICES`); the recipe's comments
+give the counts.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -50,6 +56,9 @@ from sdmtool import __version__
 from sdmtool.dataset import Dataset, load_dataset
 from sdmtool.dataset.truth import truth_from_poses
 from sdmtool.errors import UsageError
+
+if TYPE_CHECKING:
+    from sdmtool.recipe.model import Case
 
 MODES = (("bitwise", "nbc"), ("sum-code", "sum-code"), ("arithmetic", "arithmetic"))
 QUERIES = 30  # distance statistics over 30 queries, as in the paper
@@ -102,10 +111,16 @@ def recipe_for_dataset(dataset_dir: str | Path, recipe_path: str | Path, *, lear
     return new_recipe(dataset_dir, recipe_path, learn=learn, tests=tests).text
 
 
+# A closed loop run for recipe new's measurements: (loops that reached the end, loops) of a case.
+LoopRunner = Callable[["Case", Dataset], tuple[int, int]]
+
+
 def new_recipe(dataset_dir: str | Path, recipe_path: str | Path, *, learn: str | None = None,
-               tests: list[str] | tuple[str, ...] | None = None) -> NewRecipe:
+               tests: list[str] | tuple[str, ...] | None = None, loops: LoopRunner | None = None) -> NewRecipe:
     """The recipe for `dataset_dir` with its learning run `learn` and test runs `tests` (labels;
-    None: the first run learns, every other run is a test run)."""
+    None: the first run learns, every other run is a test run). `loops` runs a manipulation case's
+    closed loops (the experiments layer's, passed in by the caller): with it, each arm mode's
+    read-out is chosen by how many loops reach the end; without it, the summed read is written."""
     dataset = load_dataset(dataset_dir)
     recipe_path = Path(recipe_path)
     name = _name(Path(dataset_dir))
@@ -130,9 +145,12 @@ def new_recipe(dataset_dir: str | Path, recipe_path: str | Path, *, learn: str |
         body, notes = _navigation(dataset, learn, tests, frames, queries)
         description = "Navigation replay, the three modes with 1 and 5 copies, answered by the closest location"
     else:
-        body, notes = _manipulation(dataset, learn, queries), []
+        body, notes = _manipulation(dataset, learn, queries, measured=loops is not None), []
         description = "Manipulation closed loop, the three modes with 1 and 5 copies, radius measured from the learning run"
     text = "\n".join([*head, f"description = {_q(description)}", "", *runs, *body]).rstrip() + "\n"
+    if dataset.kind == "manipulation" and loops is not None:
+        text, chosen = _arm_read_outs(text, recipe_path, dataset, loops)
+        notes = [*notes, chosen]
     return NewRecipe(text, learn, tuple(tests), (*run_lines, *notes))
 
 
@@ -199,6 +217,7 @@ def _navigation(dataset: Dataset, learn: str, tests: list[str], frames: dict[str
             "# at 10 frames on the simulated route).",
             f"baselines = [{', '.join(map(_q, BASELINES))}]",
             f"sequence = [{sequence}]",
+            *_velocity_lines(dataset, learn, tests),
         ]
     body = [
         *frame_lines,
@@ -334,6 +353,41 @@ def nearest_neighbour_recalls(dataset: Dataset, learn: str, tests: list[str], to
     return recalls, len(picked)
 
 
+def speed_ratios(dataset: Dataset, learn: str, tests: list[str]) -> dict[str, float]:
+    """Each test run's median frame spacing over the learning run's (from the poses): learnt
+    frames per test frame, the speed the sequence methods must follow. Runs without moving poses
+    are left out."""
+    runs = {s.label: s for s in dataset.sequences}
+    if "pose" not in runs[learn].fields or not (base := _median_spacing(runs[learn])):
+        return {}
+    out = {}
+    for t in tests:
+        if "pose" in runs[t].fields and (spacing := _median_spacing(runs[t])):
+            out[t] = spacing / base
+    return out
+
+
+def sequence_velocity_range(ratios: list[float]) -> tuple[float, float]:
+    """SeqSLAM's [0.8, 1.2] learnt frames per test frame, widened (to 0.1, outward) until it
+    reaches at least MARGIN beyond the slowest and the fastest measured ratio, so that a test run
+    driven at another speed is followed by the sequence read and by SeqSLAM alike."""
+    margin = 0.15  # the hypotheses either side of the run's speed: its speed changes along the run
+    slowest = min([0.8, *(np.floor((r - margin) * 10 + 1e-6) / 10 for r in ratios)])
+    fastest = max([1.2, *(np.ceil((r + margin) * 10 - 1e-6) / 10 for r in ratios)])
+    return round(max(0.1, float(slowest)), 1), round(min(5.0, float(fastest)), 1)
+
+
+def _velocity_lines(dataset: Dataset, learn: str, tests: list[str]) -> list[str]:
+    ratios = speed_ratios(dataset, learn, tests)
+    slowest, fastest = sequence_velocity_range(list(ratios.values()))
+    if (slowest, fastest) == (0.8, 1.2):
+        return []
+    measured = ", ".join(f"{t} {r:.2f}" for t, r in ratios.items())
+    return [f"# The test runs' speed against the learning run's (median frame spacing from the poses): {measured};",
+            "# the sequence methods try learnt frames per test frame from at least 0.15 below to 0.15 above it.",
+            f"velocities = [{slowest:g}, {fastest:g}]"]
+
+
 def _median_spacing(run) -> float | None:
     """The median distance (m, x and y) between consecutive frames that moved; None if none did."""
     xy = np.asarray(run.fields["pose"], dtype=np.float64)[:, :2]
@@ -464,7 +518,7 @@ def view_distinctness(images: np.ndarray, queries: int = DISTINCT_QUERIES) -> Di
     return Distinctness(len(picks), float(adjacent_nearest / len(picks)), float(np.median(ratios)))
 
 
-def _manipulation(dataset: Dataset, learn: str, queries: int) -> list[str]:
+def _manipulation(dataset: Dataset, learn: str, queries: int, measured: bool = False) -> list[str]:
     outline = dataset.outline()
     joints = list(outline.joint_names)
     pose = "with the tool pose (x, y, z, roll, pitch, yaw)" if outline.has_pose else "no tool pose (joints only)"
@@ -489,8 +543,11 @@ def _manipulation(dataset: Dataset, learn: str, queries: int) -> list[str]:
         "",
         "# One variant per mode, each with its radius measured on the learning run in its own metric",
         "# (bits for bitwise and sum-code, degrees of L1 distance for arithmetic): half the median",
-        "# distance between consecutive addresses; the copies at half the radius from their datum,",
-        "# rounded down, so always inside the radius, never at it.",
+        "# distance between consecutive addresses" + (", or a third or a quarter of it where closed" if measured else ";"),
+        *(["# loops from the test runs' starts reach the end more often so (each variant says how often);"]
+          if measured else []),
+        "# the copies at half the radius from their datum, rounded down, so always inside the radius,",
+        "# never at it.",
     ]
     index = [s.label for s in dataset.sequences].index(learn)
     for mode, code in MODES:
@@ -508,6 +565,73 @@ def _manipulation(dataset: Dataset, learn: str, queries: int) -> list[str]:
                          " nearest location) avoids that.")
         lines.append(f"memory = {{ radius = {radius:g}, spread = {spread:g} }}   # median step {step:g}")
     return lines
+
+
+# The arm's (radius as a share of the median step, read-out) tried by recipe new, in the order of
+# preference: the measured rule (half the step) with the paper's summed read first; a smaller
+# radius before the closest location's read-out. Measured on the 7-joint Panda's noisy run: half
+# the step stalls sum-code and arithmetic (1 of 3 loops) under the summed read, a quarter or a
+# third reaches the end from every start in every mode.
+ARM_CHOICES = ((0.5, "read"), (1 / 3, "read"), (0.25, "read"), (0.5, "closest"), (1 / 3, "closest"), (0.25, "closest"))
+_SHARE_NAMES = {0.5: "half", 1 / 3: "a third", 0.25: "a quarter"}
+
+
+def choose_arm_setting(counts: dict[tuple[float, str], tuple[int, int]]) -> tuple[float, str]:
+    """The first of ARM_CHOICES (that was measured) whose loops reach the end most often;
+    `counts`: (share, read-out) -> (loops that reached the end, loops)."""
+    tried = [c for c in ARM_CHOICES if c in counts]
+    best = max(counts[c][0] for c in tried)
+    return next(c for c in tried if counts[c][0] == best)
+
+
+def _arm_read_outs(text: str, recipe_path: Path, dataset: Dataset, loops: LoopRunner) -> tuple[str, str]:
+    """The recipe text with each mode's radius and read-out chosen by its measured loops, tried in
+    ARM_CHOICES' order until one reaches the end from every start with 1 and 5 copies (a comment
+    with the counts; the variant's radius and spread, and `protocol.predict` where it is not the
+    summed read), and the line the command prints about it."""
+    import tomllib
+
+    from sdmtool.recipe.load import recipe_from_dict
+
+    cases = recipe_from_dict(tomllib.loads(text), path=recipe_path).cases
+    index = [s.label for s in dataset.sequences].index(cases[0].dataset.learn)
+    said = []
+    for mode, code in MODES:
+        step = median_step(dataset, code, index)
+        counts: dict[tuple[float, str], tuple[int, int]] = {}
+        for share, predict in ARM_CHOICES:
+            radius = _round_radius(step * share, code)
+            reached, total = 0, 0
+            for case in (c for c in cases if c.name.startswith(f"{mode}_")):
+                memory = case.memory.model_copy(update={"radius": radius, "spread": _round_spread(radius, code)})
+                protocol = case.protocol.model_copy(update={"predict": predict})
+                done, n = loops(case.model_copy(update={"memory": memory, "protocol": protocol}), dataset)
+                reached, total = reached + done, total + n
+            counts[(share, predict)] = (reached, total)
+            if reached == total:
+                break
+        share, predict = choose_arm_setting(counts)
+        radius = _round_radius(step * share, code)
+        spread = _round_spread(radius, code)
+        tried = "; ".join(f"radius {_SHARE_NAMES[sh]} the step ({_round_radius(step * sh, code):g}), "
+                          f"{'summed read' if pr == 'read' else 'closest location'}: {d} of {n}"
+                          for (sh, pr), (d, n) in counts.items())
+        lines = ["# Measured by closed loops from every test run's start, 1 and 5 copies, loops reaching the end:",
+                 f"# {tried}."]
+        variant = f"[[variant]]\nname = {_q(mode)}\nencoding = {{ name = {_q(code)} }}\n"
+        assert variant in text
+        body_start = text.index(variant) + len(variant)
+        memory_line = re.compile(r"memory = \{ radius = [0-9.]+, spread = [0-9.]+ \}   # median step [0-9.e+-]+\n")
+        found = memory_line.search(text, body_start)
+        assert found is not None
+        keys = [f"memory = {{ radius = {radius:g}, spread = {spread:g} }}   # median step {step:g}, radius {_SHARE_NAMES[share]} of it"]
+        if predict == "closest":
+            keys.append('protocol = { predict = "closest" }')
+        text = text[:body_start] + "\n".join(lines) + "\n" + text[body_start:found.start()] + "\n".join(keys) + "\n" + text[found.end():]
+        reached, total = counts[(share, predict)]
+        said.append(f"{mode} radius {radius:g}, {'summed read' if predict == 'read' else 'closest location'} "
+                    f"({reached} of {total} loops reach the end)")
+    return text, "Arm radius and read-out per mode, measured by closed loops from the test runs' starts: " + "; ".join(said) + "."
 
 
 def median_step(dataset: Dataset, encoding: str, learn: int = 0) -> float:
@@ -560,8 +684,10 @@ def _q(text: str) -> str:
 
 
 def write_recipe(dataset_dir: str | Path, out: str | Path, *, force: bool = False, learn: str | None = None,
-                 tests: list[str] | tuple[str, ...] | None = None) -> tuple[Path, NewRecipe]:
-    """Write the recipe for `dataset_dir` to `out` (refused if it exists, unless `force`)."""
+                 tests: list[str] | tuple[str, ...] | None = None,
+                 loops: LoopRunner | None = None) -> tuple[Path, NewRecipe]:
+    """Write the recipe for `dataset_dir` to `out` (refused if it exists, unless `force`);
+    `loops`: as for :func:`new_recipe`."""
     from sdmtool.atomic import atomic_write_bytes
 
     out = Path(out)
@@ -569,6 +695,6 @@ def write_recipe(dataset_dir: str | Path, out: str | Path, *, force: bool = Fals
         raise UsageError(f"--out {out}: expected a .toml file name")
     if out.exists() and not force:
         raise UsageError(f"--out {out}: exists already; use --force to replace it")
-    recipe = new_recipe(dataset_dir, out, learn=learn, tests=tests)
+    recipe = new_recipe(dataset_dir, out, learn=learn, tests=tests, loops=loops)
     atomic_write_bytes(out, recipe.text.encode())
     return out, recipe

@@ -26,10 +26,11 @@ TOP_KEYS: dict[str, tuple[str, str, str]] = {
     "description": ("string", '`""`', "one line saying what the recipe runs, for the reader"),
     "variant": ("list of tables (`[[variant]]`)", "one variant, the base itself",
                 "partial recipes, each with a `name` and any keys of the tables below, deep-merged over the "
-                "base: for keys that change together (a domain changes dataset, layout, protocol and radius)"),
+                "base: for keys that change together (a domain changes dataset, layout, protocol and radius); "
+                "a variant's own `sweep` replaces the recipe's for that variant"),
     "sweep": ("table of dotted keys to non-empty lists", "`{}`",
               "lists over dataset, layout, encoding, memory or protocol keys (`\"memory.copies\" = [1, 5]`), "
-              "expanded as a grid in every variant"),
+              "expanded as a grid in every variant that has no `sweep` of its own"),
 }
 
 # Cases made by the loader, not set in a recipe.

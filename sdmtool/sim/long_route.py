@@ -5,20 +5,31 @@ views and a test traversal of the same route through a hall built for that lengt
 
 - **the hall**: white paper (the route drawn on it as a black line, as in the Lizard testbed)
   bounded by 0.45 m walls of random panels, and divided into aisles LANE_WIDTH wide by rows of
-  partition panels (0.40 to 0.50 m high, 0.5 to 1.3 m long, each its own pattern, colours and
-  contrast, drawn like the arena's walls). Each row of partitions touches one end wall and leaves
-  the other end open, alternately, so the aisles form one serpentine corridor;
-- **the route**: along each aisle's centre line (LANE_LENGTH straight), then a half circle around
+  partition panels (PARTITION_HEIGHT: 0.28 to 0.50 m high, 0.5 to 1.3 m long, each its own
+  pattern, colours and contrast, drawn like the arena's walls). Each row of partitions touches one
+  end wall and leaves the other end open, alternately, so the aisles form one serpentine corridor;
+- **landmarks**: along both sides of every aisle, boxes standing against the partitions (or the
+  walls) every 0.5 to 1.6 m, each of its own width, depth, height and pattern: the cabinets,
+  posts and bins a real corridor has;
+- **the route**: along each aisle, wandering about its centre line (a sum of three sines, at most
+  WANDER_MAX to either side, tapered to the centre line at both ends), then a half circle around
   the open end of the row into the next aisle, and so on: one continuous path (x, y, heading
   every centimetre) of (N - 1) view spacings, with as many aisles as it needs;
 - **the views**: the Lizard camera every VIEW_SPACING (4.6 cm) at 2 Hz, with true poses.
 
-Places along the route do not repeat: every aisle is lined by its own panels. Rendering culls
-the partitions to those that can be seen (`Hall.view`): in front of the camera (its horizontal
-field of view, widened by each panel's size) and in the rows at most `VISIBLE_ROWS` from the
-camera's. Why that is exact: a row further away is hidden behind a nearer one (a ray that clears
-a 0.40 m row 0.4 m away from a camera 0.10 m high is above 1.0 m at the next row, and no row is
-taller than 0.50 m) except through the open row ends, where it is at most VISIBLE_ROWS rows away.
+Places along the route do not repeat, and their shape does not depend on the textures: the
+partitions' skyline, the landmarks and the line's bends are geometry, which another season
+(`conditions.season_arena`) keeps. (A first hall had straight aisles, partitions all 0.40 to
+0.50 m high and no landmarks: there, under another season, every view of an aisle had the same
+shape and only the textures told places apart, so no method, SeqSLAM included, could localise.)
+
+Rendering culls the partitions and landmarks to those that can be seen (`Hall.view`): in front
+of the camera (its horizontal field of view, widened by each box's size) and in the rows at most
+`VISIBLE_ROWS` from the camera's. Why that is exact: a row further away is hidden behind a nearer
+one (the camera is at most 0.4 + WANDER_MAX = 0.52 m from the nearer row; a ray that clears a
+0.28 m row 0.52 m away from a camera 0.10 m high is 0.557 m high at the next row, 1.32 m away,
+and no partition or landmark is taller than 0.50 m) except through the open row ends, where it is
+at most VISIBLE_ROWS rows away.
 """
 
 from __future__ import annotations
@@ -43,8 +54,22 @@ LANE_LENGTH = 6.0  # m of straight aisle
 LANE_WIDTH = 0.8  # m between partition rows (the half circles' diameter)
 END_CLEARANCE = 0.4  # m from the half circles' outermost point to the end wall
 PARTITION_HALF_THICKNESS = 0.02
-PARTITION_HEIGHT = (0.40, 0.50)
+PARTITION_HEIGHT = (0.28, 0.50)
 PANEL_LENGTH = (0.5, 1.3)
+# The route's wander in an aisle: three sines of periods WANDER_PERIOD whose amplitudes add up to
+# at most WANDER_MAX (drawn per aisle from WANDER_TOTAL). The shortest period keeps the line's
+# curvature under the half circles' (|d''| <= 0.12 (2 pi / 1.5)^2 + the taper's share, about 2.3
+# against 2.5 per metre).
+WANDER_MAX = 0.12
+WANDER_TOTAL = (0.04, WANDER_MAX)
+WANDER_PERIOD = (1.5, 4.0)
+# Landmarks against each side of an aisle: gaps between them, and their size (along the aisle,
+# out into it, up). Kept LANDMARK_END_MARGIN inside the straight, off the half circles.
+LANDMARK_GAP = (0.5, 1.6)
+LANDMARK_WIDTH = (0.06, 0.30)
+LANDMARK_DEPTH = (0.04, 0.12)
+LANDMARK_HEIGHT = (0.10, 0.45)
+LANDMARK_END_MARGIN = 0.15
 HALL_TEXEL = 0.006  # m per floor texel: a 10,000-view hall's floor is about 60 MB as float16
 ROUTE_STEP = 0.01  # m between the route's samples (linear interpolation between them)
 VISIBLE_ROWS = 3
@@ -75,9 +100,45 @@ def lanes_for(length: float) -> int:
     return max(1, int(np.ceil((length + per_turn) / (LANE_LENGTH + per_turn) - 1e-9)))
 
 
-def serpentine(n_lanes: int) -> Route:
+@dataclass(frozen=True)
+class Wander:
+    """An aisle's lateral offset from its centre line, d(t) = taper(t) * sum_k a_k sin(2 pi t / p_k
+    + phi_k) over the straight's t in [0, LANE_LENGTH]; taper(t) = sin^2(pi t / LANE_LENGTH) brings
+    the offset and its slope to 0 at both ends, where the half circles join."""
+
+    amplitudes: tuple[float, ...]
+    periods: tuple[float, ...]
+    phases: tuple[float, ...]
+
+    def offset_and_slope(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """d(t) (m, + = towards +y) and its derivative dd/dt."""
+        w = np.pi / LANE_LENGTH
+        sin_wt = libm.sin(w * t)
+        taper, taper_slope = sin_wt * sin_wt, w * libm.sin(2 * w * t)
+        total, slope = np.zeros_like(t), np.zeros_like(t)
+        for a, p, phi in zip(self.amplitudes, self.periods, self.phases, strict=True):
+            arg = 2 * np.pi * t / p + phi
+            total = total + a * libm.sin(arg)
+            slope = slope + a * (2 * np.pi / p) * libm.cos(arg)
+        return taper * total, taper_slope * total + taper * slope
+
+
+def draw_wander(rng: np.random.Generator) -> Wander:
+    """One aisle's wander: a total amplitude in WANDER_TOTAL split over three sines."""
+    share = rng.dirichlet(np.ones(3))
+    total = float(rng.uniform(*WANDER_TOTAL))
+    periods = rng.uniform(*WANDER_PERIOD, size=3)
+    phases = rng.uniform(0.0, 2 * np.pi, size=3)
+    return Wander(tuple(float(v) for v in total * share), tuple(float(v) for v in periods),
+                  tuple(float(v) for v in phases))
+
+
+def serpentine(n_lanes: int, wander: list[Wander] | None = None) -> Route:
     """The route through `n_lanes` aisles: east along aisle 0, a left half circle, west along
-    aisle 1, a right half circle, ...; sampled every ROUTE_STEP, heading kept continuous."""
+    aisle 1, a right half circle, ...; sampled every ROUTE_STEP, heading kept continuous. With
+    `wander` (one per aisle) each straight wanders about its centre line; without, it follows it."""
+    if wander is not None and len(wander) != n_lanes:
+        raise ValueError(f"wander needs one entry per aisle ({n_lanes}), got {len(wander)}")
     r, a = _turn_radius(), _lane_start_x()
     pieces_xy, pieces_th, pieces_s = [], [], []
     s0 = 0.0
@@ -85,16 +146,25 @@ def serpentine(n_lanes: int) -> Route:
         y = (j + 0.5) * LANE_WIDTH
         east = j % 2 == 0
         n = int(round(LANE_LENGTH / ROUTE_STEP))
-        t = np.arange(n) * (LANE_LENGTH / n)  # the end point belongs to the next piece
+        t = np.arange(n + 1) * (LANE_LENGTH / n)  # t[n] is the straight's end, where the next piece starts
+        if wander is None:
+            d, slope = np.zeros_like(t), np.zeros_like(t)
+        else:
+            d, slope = wander[j].offset_and_slope(t)
         x = a + t if east else a + LANE_LENGTH - t
-        pieces_xy.append(np.stack([x, np.full(n, y)], axis=1))
-        pieces_th.append(np.full(n, 0.0 if east else np.pi))
-        pieces_s.append(s0 + t)
-        s0 += LANE_LENGTH
+        # heading: atan(slope) east; pi - atan(slope) west (continuous through pi, not wrapped)
+        turn = libm.arctan2(slope, np.ones_like(slope))
+        heading = turn if east else np.pi - turn
+        ds = np.hypot(np.diff(t), np.diff(d))
+        s_here = s0 + np.concatenate([[0.0], np.cumsum(ds)])
+        pieces_xy.append(np.stack([x[:n], y + d[:n]], axis=1))
+        pieces_th.append(heading[:n])
+        pieces_s.append(s_here[:n])
+        s0 = float(s_here[n])
         if j == n_lanes - 1:
             # the route's last point: the aisle's end
-            pieces_xy.append(np.array([[a + LANE_LENGTH if east else a, y]]))
-            pieces_th.append(np.array([0.0 if east else np.pi]))
+            pieces_xy.append(np.array([[x[n], y + d[n]]]))
+            pieces_th.append(heading[n:])
             pieces_s.append(np.array([s0]))
             break
         # Half circle around the open end of the row between aisles j and j + 1.
@@ -171,12 +241,32 @@ def _hall_floor(rng: np.random.Generator, size: tuple[float, float], route: Rout
     return floor
 
 
+def _landmarks(rng: np.random.Generator, n_lanes: int) -> list[tuple[Box, int]]:
+    """The boxes standing along both sides of every aisle, each with the row (or wall) it stands
+    against: the south side of aisle j is row j (row 0: the south wall), its north side row j + 1."""
+    a = _lane_start_x()
+    out = []
+    for j in range(n_lanes):
+        for row, outward in ((j, 1.0), (j + 1, -1.0)):  # outward: from the row into the aisle
+            face = row * LANE_WIDTH + outward * (0.0 if row in (0, n_lanes) else PARTITION_HALF_THICKNESS)
+            x = a + LANDMARK_END_MARGIN + float(rng.uniform(0.0, LANDMARK_GAP[1]))
+            while True:
+                width = float(rng.uniform(*LANDMARK_WIDTH))
+                if x + width > a + LANE_LENGTH - LANDMARK_END_MARGIN:
+                    break
+                depth, height = float(rng.uniform(*LANDMARK_DEPTH)), float(rng.uniform(*LANDMARK_HEIGHT))
+                centre = (x + width / 2, face + outward * depth / 2)
+                out.append((Box(centre, (width / 2, depth / 2), height, 0.0, _texture(rng)), row))
+                x += width + float(rng.uniform(*LANDMARK_GAP))
+    return out
+
+
 def make_hall(seed: int, length: float) -> Hall:
     """The hall for a route of at least `length` metres, from the seed's stream `[seed, 45]`."""
     rng = np.random.default_rng([seed, 45])
     n_lanes = lanes_for(length)
     size_x, size_y = hall_size(n_lanes)
-    route = serpentine(n_lanes)
+    route = serpentine(n_lanes, [draw_wander(rng) for _ in range(n_lanes)])
     panels = []
     for wall, wall_len in enumerate((size_x, size_y, size_x, size_y)):
         for start, _ in _panels_along(rng, 0.0, wall_len):
@@ -194,6 +284,11 @@ def make_hall(seed: int, length: float) -> Hall:
             # camera._contact_shadow darkens the paper within 1.5 x (half diagonal + 0.15 m) of a box
             radii.append(1.5 * (float(np.hypot(*half)) + 0.15))
             rows.append(row)
+    for box, row in _landmarks(rng, n_lanes):
+        boxes.append(box)
+        centres.append(box.centre)
+        radii.append(1.5 * (float(np.hypot(*box.half)) + 0.15))
+        rows.append(row)
     room = Texture("blocks", np.array([[0.42, 0.42, 0.44], [0.55, 0.54, 0.50], [0.30, 0.31, 0.33],
                                        [0.75, 0.78, 0.80], [0.48, 0.45, 0.40]]),
                    scale=0.45, grid=rng.integers(0, 5, size=(6, 40)))
