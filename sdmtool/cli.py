@@ -145,7 +145,8 @@ def run(recipe: str, dry_run: bool, patterns: tuple[str, ...], list_cases: bool,
 @click.option("--format", "formats", default="md,csv", show_default=True, help="Comma-separated: md, csv, tex.")
 @click.option("--no-plots", is_flag=True, help="Tables only.")
 @click.option("--force", is_flag=True, help="Replace a report of other recipes (or files no report wrote) in --out.")
-def report(results: tuple[str, ...], out_dir: str | None, formats: str, no_plots: bool, force: bool) -> None:
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+def report(results: tuple[str, ...], out_dir: str | None, formats: str, no_plots: bool, force: bool, quiet: bool) -> None:
     """Write Table IV beside the paper's, the findings and the figures from RESULTS files or folders.
 
     The folder is replaced whole at the end: an interrupted report leaves the previous one as it was;
@@ -156,7 +157,8 @@ def report(results: tuple[str, ...], out_dir: str | None, formats: str, no_plots
     from sdmtool.report import build_report
 
     fmts = [f.strip() for f in formats.split(",") if f.strip()]
-    written, failed = build_report(list(results), None if out_dir is None else Path(out_dir), fmts, plots=not no_plots, force=force)
+    written, failed = build_report(list(results), None if out_dir is None else Path(out_dir), fmts, plots=not no_plots, force=force,
+                                   progress=not quiet)
     for path in written:
         click.echo(str(path))
     if failed:
@@ -265,7 +267,8 @@ def info(paths: tuple[str, ...], typestore: str | None, scan: bool) -> None:
 @click.option("--tolerance", type=float, default=0.1, show_default=True, help="Pairing tolerance in seconds.")
 @click.option("--typestore", default=None, help="Typestore for recordings without type definitions.")
 @click.option("--force", is_flag=True, help="Replace an existing output dataset.")
-def ingest(paths, kind, out, labels, image_topic, joint_topic, joints, pose_topic, motion_topic, size, no_equalise, rate, tolerance, typestore, force) -> None:
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+def ingest(paths, kind, out, labels, image_topic, joint_topic, joints, pose_topic, motion_topic, size, no_equalise, rate, tolerance, typestore, force, quiet) -> None:
     """Read recordings (one sequence each, first = learning run) into a dataset folder.
 
     A PATH may also be a folder of image files (navigation: one run, frames in natural order,
@@ -287,7 +290,7 @@ def ingest(paths, kind, out, labels, image_topic, joint_topic, joints, pose_topi
         joints=[j.strip() for j in joints.split(",")] if joints else None,
         pose_topic=pose_topic, motion_topic=motion_topic, size=width_height, equalise=not no_equalise,
         rate_hz=rate, typestore=typestore, tolerance_s=tolerance,
-        notify=lambda text: click.echo(text, err=True),
+        notify=lambda text: click.echo(text, err=True), progress=not quiet,
     )
     # save_dataset put the content hash in the manifest: no second pass over the arrays
     click.echo(f"{out}: {kind} dataset, {len(ds.sequences)} sequence(s), {ds.n_frames} frames, sha256 {ds.manifest['content_sha256']}")
@@ -308,7 +311,8 @@ def ingest(paths, kind, out, labels, image_topic, joint_topic, joints, pose_topi
               help="navigation: the traversal pair along a serpentine route of this many views through a hall built for it (conditions default: same).")
 @click.option("--camera", "camera_size", default=None, metavar="WxH",
               help="navigation traversal pair: the camera's image size (default 240x192; smaller renders faster).")
-def simulate(domain, out, seed, force, arm, testbed, conditions, frames, camera_size) -> None:
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+def simulate(domain, out, seed, force, arm, testbed, conditions, frames, camera_size, quiet) -> None:
     """Write the reference recordings of DOMAIN (Lizard arena, PA10-6C or Panda arm) as MCAP and bag
     files, or (--conditions, --frames) a learning and a test traversal with their true poses."""
     from sdmtool.dataset.preprocess import parse_size
@@ -332,10 +336,11 @@ def simulate(domain, out, seed, force, arm, testbed, conditions, frames, camera_
             camera = Camera(*parse_size(camera_size)) if camera_size else None
         except ValueError as err:
             raise UsageError(f"--camera: {err}") from None
-        paths = simulate_traversals(out, seed, overwrite=force, condition=conditions or "same", frames=frames, camera=camera)
+        paths = simulate_traversals(out, seed, overwrite=force, condition=conditions or "same", frames=frames, camera=camera,
+                                    progress=not quiet)
     else:
         options = {"arm": arm} if arm else {"testbed": testbed} if testbed else {}
-        paths = SIMULATORS[domain](out, seed, overwrite=force, **options)
+        paths = SIMULATORS[domain](out, seed, overwrite=force, progress=not quiet, **options)
     for path in paths:
         click.echo(str(path))
 

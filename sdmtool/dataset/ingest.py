@@ -496,6 +496,7 @@ class IngestOptions:
     typestore: str | None = None
     tolerance_s: float = DEFAULT_TOLERANCE_S
     first_pose: str | None = None  # manipulation, after the first recording: its pose topic ("" for none)
+    progress: bool = False  # a bar per recording on a terminal (messages read, their rate, the time left)
 
 
 def _read_streams(rec: Recording, opts: IngestOptions, notes: _Notes, workers: Executor | None) -> tuple[dict[str, Stream], dict]:
@@ -523,11 +524,16 @@ def _read_streams(rec: Recording, opts: IngestOptions, notes: _Notes, workers: E
     by_topic: dict[str, list[_Collector]] = {}
     for c in collectors.values():
         by_topic.setdefault(c.topic, []).append(c)
+    from tqdm import tqdm
+
+    bar = tqdm(total=rec.message_count(by_topic), desc=f"ingest {rec.path.name}", unit="msg", leave=False,
+               disable=None if opts.progress else True)  # None: only on a terminal
     try:
         try:
             for message in rec.messages(by_topic):
                 for c in by_topic[message.topic]:
                     c.add(message)
+                bar.update(1)
         except RecordingError:
             # frames still queued were read before the failing message: if one of them is bad, it is
             # the first bad message, which is the one to report (as without the worker threads)
@@ -545,6 +551,8 @@ def _read_streams(rec: Recording, opts: IngestOptions, notes: _Notes, workers: E
             if isinstance(c, _BatchedCollector):
                 c.cancel()
         raise
+    finally:
+        bar.close()
     if isinstance(collectors.get("image"), _BatchedCollector):
         image_size = collectors["image"].first
     info = {
@@ -709,8 +717,10 @@ def ingest(
     typestore: str | None = None,
     tolerance_s: float = DEFAULT_TOLERANCE_S,
     notify: Callable[[str], None] | None = None,
+    progress: bool = False,
 ) -> Dataset:
-    """Read recordings into a Dataset (one sequence each) and, when `out` is given, save it there."""
+    """Read recordings into a Dataset (one sequence each) and, when `out` is given, save it there;
+    `progress`: a bar per recording on stderr when it is a terminal."""
     if kind not in KINDS:
         raise UsageError(f"--kind {kind!r} is unknown; expected one of {', '.join(KINDS)}")
     if not paths:
@@ -729,7 +739,7 @@ def ingest(
     opts = IngestOptions(
         kind=kind, image_topic=image_topic, joint_topic=joint_topic, joints=tuple(joints) if joints else None,
         pose_topic=pose_topic, motion_topic=motion_topic, preprocessing=Preprocessing(*size, equalise),
-        rate_hz=rate_hz, typestore=typestore, tolerance_s=tolerance_s,
+        rate_hz=rate_hz, typestore=typestore, tolerance_s=tolerance_s, progress=progress,
     )
     notes = _Notes(notify or (lambda _text: None))
     runs, bench = _runs(paths, kind)

@@ -405,11 +405,12 @@ class SDM:
     def distances_many(self, cues) -> np.ndarray:
         """(n_cues, n_locations_) distances, one row per cue, scanned in blocked batches."""
         vectors = self._as_vectors(cues, "cues")
-        blocks = [self._scan(self._addresses_of(vectors[s: s + SCAN_BATCH]))
-                  for s in range(0, vectors.shape[0], SCAN_BATCH)]
-        if not blocks:
-            return np.empty((0, self.n_locations_), dtype=self._scan_dtype())
-        return np.concatenate(blocks)
+        # Filled block by block: a list of blocks then one concatenate held the matrix twice
+        # (8 GB at its peak for 10,000 frames over 50,000 locations).
+        out = np.empty((vectors.shape[0], self.n_locations_), dtype=self._scan_dtype())
+        for s in range(0, vectors.shape[0], SCAN_BATCH):
+            out[s: s + SCAN_BATCH] = self._scan(self._addresses_of(vectors[s: s + SCAN_BATCH]))
+        return out
 
     def _scan_dtype(self) -> np.dtype:
         return np.dtype(np.float64 if self.number_dtype_ == np.float64 else np.int64)

@@ -19,7 +19,7 @@ def theory_table(results: list[CaseResult]) -> pd.DataFrame:
 
 
 def build_report(paths: list[str | Path], out_dir: Path | None, formats: list[str], *, plots: bool = True,
-                 force: bool = False) -> tuple[list[Path], list[str]]:
+                 force: bool = False, progress: bool = True) -> tuple[list[Path], list[str]]:
     """Read result files, write the tables in each format and (optionally) the figures into
     `out_dir` (None: `reports/<recipe>`), swapped in whole at the end (report/folder.py); a folder
     holding the report of other recipes needs `force`.
@@ -46,13 +46,13 @@ def build_report(paths: list[str | Path], out_dir: Path | None, formats: list[st
     recipes = sorted({r.record["case"]["recipe"] for r in results + family})
     folder = default_folder(recipes) if out_dir is None else out_dir
     with staged_folder(folder, recipes, force=force) as staging:
-        written = _write_report(results, family, ours, theory, drives, staging, formats, plots)
+        written = _write_report(results, family, ours, theory, drives, staging, formats, plots, progress)
         written = final_paths(written, staging, folder)
     return written, [r.name for r in results + family if r.failed]
 
 
 def _write_report(results: list[CaseResult], family: list[CaseResult], ours: pd.DataFrame, theory: pd.DataFrame, drives: list[CaseResult],
-                  out_dir: Path, formats: list[str], plots: bool) -> list[Path]:
+                  out_dir: Path, formats: list[str], plots: bool, progress: bool = True) -> list[Path]:
     from tqdm import tqdm
 
     from sdmtool.report.drive import write_drive_report
@@ -67,7 +67,7 @@ def _write_report(results: list[CaseResult], family: list[CaseResult], ours: pd.
     from sdmtool.report.trajectories import write_trajectory_report
 
     # Figures take most of the time: a bar over the parts, on a terminal only (disable=None).
-    parts = tqdm(total=5, desc="report", unit="part", disable=None, leave=False)
+    parts = tqdm(total=5, desc="report", unit="part", disable=None if progress else True, leave=False)
     written: list[Path] = []
     if not ours.empty:
         extra = {"not_in_memory": not_in_memory_table(results),

@@ -5,7 +5,8 @@ The estimate follows what the protocols allocate (docs/reliability.md lists ever
 locations (addresses, contents, write counts; Randomised Reallocation grows its arrays by 1.5x and
 copies them while growing, and navigation builds the next test run's memory while the previous
 one is still held), the scan buffers (a batch of SCAN_BATCH distance rows, the distance-query
-block and its copies), the encoded runs, the dataset itself and the process (Python, numpy,
+block and its copies), a navigation replay's frame distances (every test frame's row, kept for
+the scoring), the encoded runs, the dataset itself and the process (Python, numpy,
 numba's compiled kernels). With Randomised Reallocation the number of hard locations is bounded
 by items learnt x copies (each datum gets `copies` locations of its own), capped by
 `memory.n_locations` when set; the estimate uses that bound.
@@ -158,6 +159,14 @@ def _replay(case: Case, dataset: Dataset) -> Footprint:
     # queries with their float64 and partitioned copies, the calibration frames; 8 bytes each.
     rows_at_once = max(2 * SCAN_BATCH, 3 * queries, 2 * m.calibration_frames)
     parts.add("scan buffers", n * (8 * rows_at_once + _ACTIVATION_BYTES))
+    # Navigation: every test frame's distances to every location (8 bytes each), for the read and
+    # the scoring; with a [truth] every test run's are kept until all are scored, otherwise the
+    # next run's are made while the last run's are still held.
+    matrix = 0
+    if case.protocol.name == "navigation-replay" and tests:
+        lengths = sorted((frames[t] for t in tests), reverse=True)
+        matrix = 8 * n * (sum(lengths) if case.truth is not None else sum(lengths[:2]))
+        parts.add("frame distances", matrix)
     if case.storage == "numbers":
         # A numbers write blends every row it writes in float64 (old rows, difference, scaled, sum):
         # with learning radius 0 those are the datum's `copies` locations; a learning radius above 0
@@ -174,7 +183,7 @@ def _replay(case: Case, dataset: Dataset) -> Footprint:
         # Sharded: the client keeps the distance queries' and calibration rows, the placement's
         # owner table and (numbers) the written rows; the shards hold the locations and scan
         # their share of each block (a batch and the next one).
-        kept = n * (8 * max(3 * queries, 2 * m.calibration_frames) + 4 + _ACTIVATION_BYTES)
+        kept = n * (8 * max(3 * queries, 2 * m.calibration_frames) + 4 + _ACTIVATION_BYTES) + matrix
         kept += parts.parts.get("scan buffers", 0.0) - n * (8 * rows_at_once + _ACTIVATION_BYTES)
         spread = row * (peak + alive_before) + n * (8 * 2 * SCAN_BATCH + _ACTIVATION_BYTES)
         split = (int(math.ceil(kept)), int(math.ceil(spread)))

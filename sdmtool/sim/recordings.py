@@ -95,7 +95,7 @@ def _check_seed(seed: int) -> None:
 
 def simulate_navigation(out: Path | str, seed: int = 0, *, overwrite: bool = False,
                         camera: Camera | None = None, views: int = navigation.N_VIEWS,
-                        testbed: str = "arena") -> list[Path]:
+                        testbed: str = "arena", progress: bool = True) -> list[Path]:
     """Render the Lizard runs and write them (and two contact sheets) into `out`.
 
     `camera` and `views` change the image size and run length (for quick previews and tests);
@@ -114,7 +114,7 @@ def simulate_navigation(out: Path | str, seed: int = 0, *, overwrite: bool = Fal
     arena = navigation.arena_for(seed, testbed)
     # Rendering takes most of the time (about 45 s): a bar over the runs, on a terminal only.
     runs = [navigation.simulate_run(spec, navigation.run_index(spec), arena, seed, camera, views)
-            for spec in tqdm(specs, desc="simulate", unit="run", disable=None, leave=False)]
+            for spec in tqdm(specs, desc="simulate", unit="run", disable=None if progress else True, leave=False)]
     written = []
     for run in runs:
         name, fmt, raw = NAVIGATION_FILES[run.spec.name]
@@ -130,7 +130,7 @@ def simulate_navigation(out: Path | str, seed: int = 0, *, overwrite: bool = Fal
 
 
 def simulate_traversals(out: Path | str, seed: int = 0, *, overwrite: bool = False, condition: str = "same",
-                        frames: int | None = None, camera: Camera | None = None) -> list[Path]:
+                        frames: int | None = None, camera: Camera | None = None, progress: bool = True) -> list[Path]:
     """A learning and a test traversal (`route_pairs.py`): in the arena under the same or other
     conditions, or, with `frames`, along a hall's serpentine route of that many views."""
     _check_seed(seed)
@@ -141,12 +141,14 @@ def simulate_traversals(out: Path | str, seed: int = 0, *, overwrite: bool = Fal
     out = Path(out)
     _prepare_out(out)
     _refuse_existing(out, pair.names(), overwrite)
-    return route_pairs.write_pair(pair, out, camera, overwrite=overwrite)
+    return route_pairs.write_pair(pair, out, camera, overwrite=overwrite, progress=progress)
 
 
-def simulate_manipulation(out: Path | str, seed: int = 0, *, overwrite: bool = False, arm: str = "pa10") -> list[Path]:
+def simulate_manipulation(out: Path | str, seed: int = 0, *, overwrite: bool = False, arm: str = "pa10",
+                          progress: bool = True) -> list[Path]:
     """Simulate the runs of `arm` ("pa10": TASER's PA10-6C with its tool pose; "panda": a Franka
-    Panda demonstration, joint states only) and write them and a joint-angle plot into `out`."""
+    Panda demonstration, joint states only) and write them and a joint-angle plot into `out`
+    (well under a second: no progress bar, `progress` is accepted for the CLI's sake)."""
     _check_seed(seed)
     if arm not in ARMS:
         raise RecordingError(f"arm {arm!r} is not simulated; expected one of {', '.join(ARMS)}")

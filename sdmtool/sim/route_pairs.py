@@ -94,9 +94,11 @@ def _views_within(length: float, spec: navigation.RunSpec) -> int:
     return int(np.floor((length - spec.start_m - 0.005) / step)) + 1
 
 
-def write_pair(pair: Pair, out: Path, camera: Camera | None = None, *, overwrite: bool = False) -> list[Path]:
+def write_pair(pair: Pair, out: Path, camera: Camera | None = None, *, overwrite: bool = False,
+               progress: bool = True) -> list[Path]:
     """Render and write both traversals of `pair` into `out` (each file atomically), then their
-    contact sheets; returns the paths in `Pair.names` order."""
+    contact sheets; returns the paths in `Pair.names` order. `progress`: a bar per traversal
+    (views rendered, their rate, the time left) on stderr when it is a terminal."""
     camera = camera or Camera()
     names = pair.names()
     recordings, sheets = [], []
@@ -104,16 +106,16 @@ def write_pair(pair: Pair, out: Path, camera: Camera | None = None, *, overwrite
         n = traversal.n_frames
         wanted = set(np.linspace(0, n - 1, min(SHEET_VIEWS, n)).round().astype(int).tolist())
         kept: dict[int, np.ndarray] = {}
-        progress = tqdm(total=n, desc=f"simulate {name}", unit="frame", disable=None, leave=False)
+        bar = tqdm(total=n, desc=f"simulate {name}", unit="frame", disable=None if progress else True, leave=False)
 
-        def keep(k: int, image: np.ndarray, kept=kept, wanted=wanted, progress=progress) -> None:
-            progress.update(1)
+        def keep(k: int, image: np.ndarray, kept=kept, wanted=wanted, bar=bar) -> None:
+            bar.update(1)
             if k in wanted:
                 kept[k] = image
 
         msgs = traversal_messages(traversal, camera, keep=keep)
         recordings.append(write_recording(out / name, msgs, fmt="mcap", overwrite=overwrite, presorted=True))
-        progress.close()
+        bar.close()
         images = np.stack([kept[k] for k in sorted(kept)])
         sheets.append(pictures.contact_sheet(images, out / sheet, scale=SHEET_SCALE,
                                              title=f"{traversal.spec.name}: {n} views, {len(images)} shown"))

@@ -225,6 +225,11 @@ class Recording:
             for name in sorted(types)
         ]
 
+    def message_count(self, topics: Iterable[str]) -> int:
+        """How many messages the given topics hold, from the container's index (no pass over them)."""
+        wanted = set(topics)
+        return int(sum(c.msgcount for c in self.reader.connections if c.topic in wanted))
+
     def messages(self, topics: Iterable[str]) -> Iterator[Message]:
         """Decoded messages of the given topics (names as in the recording), in log-time order."""
         wanted = set(topics)
