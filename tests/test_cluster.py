@@ -205,7 +205,7 @@ def test_cli_local_cluster_happy_path(tmp_path, data_dir, local_reference):
     result = CliRunner().invoke(main, ["run", str(recipe), "--out", str(tmp_path / "r"), "--scheduler", "local:2"])
     assert result.exit_code == 0, result.output
     assert "mini: 4 ran, 0 already done, 0 failed" in result.output and "dist_closest" in result.output
-    assert "4/4" in result.output and "running=0, failed=0" in result.output  # the progress bar's last state
+    assert "cases:" not in result.output  # not a terminal: no progress bar (tests/test_progress_bars.py shows one)
     assert outcomes(runner.plan(load_recipe(recipe), tmp_path / "r")) == local_reference
 
 

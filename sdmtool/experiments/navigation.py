@@ -20,6 +20,7 @@ import numpy as np
 
 from sdmtool.dataset import Dataset
 from sdmtool.dataset.runs import run_index
+from sdmtool.experiments import progress
 from sdmtool.experiments.metrics import (
     prediction_errors,
     query_distances,
@@ -54,10 +55,19 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
     for k, (t, items) in enumerate(zip(tests, test_items, strict=True)):
         memory, radius, noise = learnt.for_run(items)
         source = "closest" if case.protocol.predict == "closest" else "data"
-        # Every frame's distances (for the export and the scoring), scanned once for the read too.
-        all_distances = memory.distances_many(items)
-        # "closest" uses no read-out: skip it (it sums every activated location for every frame).
-        recalls = memory.read_many(items, read_out=source == "data", distances=all_distances)
+        label = dataset.sequences[t].label
+        # Every frame's distances (for the export and the scoring), scanned once for the read too;
+        # a chunk of frames at a time, so the run's bar can say how far the read is (each frame's
+        # read is its own: the chunks change no number).
+        all_distances = memory.distances_many(items[:0]) if len(items) == 0 else None
+        recalls = []
+        for block in progress.chunks(f"read {label}", len(items)):
+            rows = memory.distances_many(items[block])
+            if all_distances is None:
+                all_distances = np.empty((len(items), rows.shape[1]), dtype=rows.dtype)
+            all_distances[block] = rows
+            # "closest" uses no read-out: skip it (it sums every activated location for every frame).
+            recalls += memory.read_many(items[block], read_out=source == "data", distances=all_distances[block])
         recalled = np.stack([getattr(r, source) for r in recalls])
         predicted = codec.decode(recalled)["i"].astype(np.int64)
         activated = np.array([r.n_activated for r in recalls], dtype=np.int64)
@@ -71,7 +81,6 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
         mine = picked[(picked >= offsets[k]) & (picked < offsets[k + 1])] - offsets[k]
         if mine.size:
             per_query.append(frame_distances[mine])
-        label = dataset.sequences[t].label
         runs.append(
             {
                 "run": label,

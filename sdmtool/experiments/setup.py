@@ -13,6 +13,7 @@ from sdmtool.dataset import Dataset
 from sdmtool.dataset.runs import run_index
 from sdmtool.encoding import Codec
 from sdmtool.errors import DatasetError
+from sdmtool.experiments import progress
 from sdmtool.memory import SDM
 from sdmtool.memory.sharded import ShardedSDM, shard_client
 from sdmtool.recipe.case_layout import build_codec, run_records
@@ -141,7 +142,10 @@ class CaseMemory:
 
     def _learn(self, radius: float, learn_radius: float | None) -> SDM:
         memory = build_memory(self.case, self.codec, radius, learn_radius)
-        memory.write_many(self.data, cues=self.cues)
+        # A chunk at a time (write_many writes one item after another: the chunks change nothing),
+        # so the run's bar can say how far learning is.
+        for block in progress.chunks("learn", len(self.data)):
+            memory.write_many(self.data[block], cues=None if self.cues is None else self.cues[block])
         return memory
 
     def for_run(self, test: np.ndarray) -> tuple[SDM, float, float | None]:

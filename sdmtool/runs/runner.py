@@ -19,7 +19,9 @@ import concurrent.futures as cf
 import contextlib
 import multiprocessing
 import os
+import shutil
 import signal
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -33,6 +35,7 @@ from sdmtool.atomic import signals_held
 from sdmtool.dataset import Dataset, load_dataset
 from sdmtool.dataset.store import MANIFEST
 from sdmtool.errors import RecipeError, ResultsError, SdmtoolError
+from sdmtool.experiments import progress
 from sdmtool.recipe.check import check_runs
 from sdmtool.recipe.model import Case, Recipe
 from sdmtool.results.files import (
@@ -154,10 +157,18 @@ def _execute(payload: dict[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndar
                 f"(sha256 {have[:12]}, expected {expected[:12]}); run the command again"
             )
     started = time.perf_counter()
+    from sdmtool.experiments import progress
     from sdmtool.memory.sharded import shards_released
 
-    with shards_released():  # a sharded memory's shards on the cluster free their arrays at the end
-        metrics, arrays = run_protocol(case, dataset)
+    sink = payload.get("progress_file")  # where learning and reading say how far they are
+    if sink is not None:
+        progress.report_to(sink)
+    try:
+        with shards_released():  # a sharded memory's shards on the cluster free their arrays at the end
+            metrics, arrays = run_protocol(case, dataset)
+    finally:
+        if sink is not None:
+            progress.report_to(None)
     metrics["seconds"] = time.perf_counter() - started
     return metrics, arrays
 
@@ -298,9 +309,16 @@ class _Sweep:
         self.futures: dict[cf.Future, PlannedCase] = {}
         self.told: set[tuple[int | None, str]] = set()
         self.progress = progress
-        self.bar = tqdm(total=len(todo), desc="cases", unit="case", disable=not progress, leave=False)
+        self.bar = tqdm(total=len(todo), desc="cases", unit="case", disable=None if progress else True, leave=False)
+        # Where the running cases say how far they are (experiments/progress.py), shown on the bar.
+        self.progress_dir = Path(tempfile.mkdtemp(prefix="sdmtool-progress-")) if progress and not self.bar.disable else None
 
     def drive(self, executor: cf.Executor) -> None:
+        if isinstance(executor, _InlineExecutor) and self.progress_dir is not None:
+            # A case run here blocks the loop below: its progress goes straight to the bar.
+            shutil.rmtree(self.progress_dir, ignore_errors=True)
+            self.progress_dir = None
+            progress.report_to(lambda record: self.bar.set_postfix({"now": progress.describe(record)}))
         while self.queue or self.futures:
             self._submit_more(executor)
             if not self.futures:
@@ -315,7 +333,24 @@ class _Sweep:
                 self.claims.pop(p.case.name).release()
                 self.bar.update(1)
             if self.progress:
-                self.bar.set_postfix({"running": _running(executor, self.workers, len(self.futures)), "failed": len(self.summary.failed)})
+                postfix = {"running": _running(executor, self.workers, len(self.futures)), "failed": len(self.summary.failed)}
+                if (now := self._slowest()) is not None:
+                    postfix["now"] = now
+                self.bar.set_postfix(postfix)
+
+    def _progress_file(self, p: PlannedCase) -> str | None:
+        return None if self.progress_dir is None else str(self.progress_dir / f"{p.digest[:16]}.json")
+
+    def _slowest(self) -> str | None:
+        """The running case furthest from done, as its own progress file says: 'case: read ...'."""
+        if self.progress_dir is None:
+            return None
+        found = [(p, record) for p in self.futures.values()
+                 if (record := progress.read_progress(self._progress_file(p))) is not None and record["total"]]
+        if not found:
+            return None
+        p, record = min(found, key=lambda pr: pr[1]["done"] / pr[1]["total"])
+        return f"{p.case.name}: {progress.describe(record)}"
 
     def _submit_more(self, executor: cf.Executor) -> None:
         held = []
@@ -339,7 +374,7 @@ class _Sweep:
             if self._done_elsewhere(p):  # finished by another run just before we claimed it
                 self.claims.pop(p.case.name).release()
                 continue
-            self.futures[executor.submit(execute_case, p.payload())] = p
+            self.futures[executor.submit(execute_case, {**p.payload(), "progress_file": self._progress_file(p)})] = p
         self.queue.extend(held)
 
     def _done_elsewhere(self, p: PlannedCase) -> bool:
@@ -366,6 +401,9 @@ class _Sweep:
             claim.release()
         self.claims.clear()
         self.bar.close()
+        if self.progress_dir is not None:
+            shutil.rmtree(self.progress_dir, ignore_errors=True)
+        progress.report_to(None)
 
 
 def _running(executor: cf.Executor, workers: int, pending_count: int) -> int:
