@@ -16,14 +16,18 @@ sys.path.insert(1, str(Path(__file__).parents[1]))
 
 from fixtures_datasets import manipulation_dataset, navigation_dataset, saved  # noqa: E402
 
-# The modules that take longest (seconds of one worker, `pytest --durations=0`, Zen 3), run first:
-# `make test` hands whole modules to its workers in collection order, and alphabetically the two
-# longest came last, so one worker finished them while the other sat idle. Order only, no result
-# depends on it; a module not listed keeps its place after these.
+# The modules that take longest (seconds of one worker, `pytest --durations=0` summed per module,
+# two workers on two shared cores), run first: `make test` hands whole modules to its workers in
+# collection order, and alphabetically the longest came last, so one worker finished them while the
+# other sat idle. test_sim_recordings.py leads: its fixture runs two regenerating subprocesses, so it
+# keeps both cores busy while the other worker starts on the next. Order only, no result depends on
+# it; a module not listed keeps its place after these.
 LONGEST_FIRST = (
-    "test_sharded_memory.py", "test_report_folder.py", "test_sim_recordings.py", "test_memory.py",
-    "test_autonomous.py", "test_interrupts.py", "test_readme.py", "test_shard_guard.py",
-    "test_runner.py", "test_panda_end_to_end.py", "test_drive.py", "test_cluster.py", "test_runlock.py",
+    "test_sim_recordings.py", "test_readme.py", "test_sharded_memory.py", "test_memory.py",
+    "test_shard_guard.py", "test_panda_end_to_end.py", "test_report_folder.py", "test_benchmarks.py",
+    "test_interrupts.py", "test_cluster.py", "test_autonomous.py", "test_claims_manipulation_spread.py",
+    "test_runlock.py", "test_drive.py", "test_runner.py", "test_recipe_new_conditions.py",
+    "test_manipulation_loop.py",
 )
 
 

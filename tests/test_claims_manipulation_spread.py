@@ -23,7 +23,7 @@ def test_no_copy_spread_brings_27_of_the_36_manipulation_cells_within_2x(pa10, t
     recipe = tmp_path / "manipulation_spread.toml"
     recipe.write_text((ROOT / "recipes/manipulation_spread.toml").read_text().replace('"../datasets/pa10"', f'"{pa10}"'))
     runner = CliRunner()
-    ran = runner.invoke(main, ["run", str(recipe), "--out", str(tmp_path / "results"), "--quiet"])
+    ran = runner.invoke(main, ["run", str(recipe), "--out", str(tmp_path / "results"), "--quiet", "-j", "1"])
     assert ran.exit_code == 0, ran.output
     done = runner.invoke(main, ["report", str(tmp_path / "results" / "manipulation_spread"), "--out", str(tmp_path / "report"), "--format", "csv"])
     assert done.exit_code == 0, done.output

@@ -25,7 +25,7 @@ STUDY = arm_text("study", "seed = 1", tail='[report]\ngroup_by = "memory.spread"
 def test_each_spread_gets_its_own_rows_findings_and_agreement_in_the_numbers_order(tmp_path, data_dir):
     recipe = write_recipe_file(tmp_path, STUDY.format(arm=data_dir / "arm"))
     runner = CliRunner()
-    ran = runner.invoke(main, ["run", str(recipe), "--out", str(tmp_path / "results"), "--quiet"])
+    ran = runner.invoke(main, ["run", str(recipe), "--out", str(tmp_path / "results"), "--quiet", "-j", "1"])
     assert ran.exit_code == 0, ran.output
     out = tmp_path / "report"
     done = runner.invoke(main, ["report", str(tmp_path / "results" / "study"), "--out", str(out), "--format", "md,csv"])

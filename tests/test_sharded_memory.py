@@ -316,7 +316,9 @@ def _runs_by_shards(client, tmp_path, recipe_text) -> tuple[dict[int, dict], dic
     from sdmtool.runs import runner
 
     found, placed = {}, {0: _shards_placed(client)}
-    for shards, extra in ((1, []), (3, ["--scheduler", client.scheduler.address])):
+    # The 1-shard reference runs inline (-j 1): a process pool would give the same outcomes
+    # (tests/test_runner.py::test_process_pool_matches_inline) at two interpreters' start-up.
+    for shards, extra in ((1, ["-j", "1"]), (3, ["--scheduler", client.scheduler.address])):
         recipe = tmp_path / f"shards{shards}.toml"
         recipe.write_text(recipe_text(shards))
         out = tmp_path / f"r{shards}"

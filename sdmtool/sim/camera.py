@@ -82,6 +82,21 @@ class Camera:
         d = d @ rot.T
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
+    @cached_property
+    def _rays_up(self) -> np.ndarray:
+        """The rays' height components (H*W,), contiguous: the same in the robot and the world
+        frame, whatever the pose."""
+        return np.ascontiguousarray(self._rays_robot[:, 2])
+
+    @cached_property
+    def _floor_rays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The rays that can reach the floor, whatever the pose: their indices (ascending) and
+        distances to the floor plane. A ray's height component and the camera's height do not
+        change with the pose, so neither does which rays head down nor how far they go."""
+        t = _safe_div(-self.mount_height, self._rays_robot[:, 2])
+        down = np.flatnonzero((self._rays_robot[:, 2] < 0) & np.isfinite(t) & (t > 1e-9))
+        return down, t[down]
+
     def rays(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray]:
         """Camera origin (3,) and world ray directions (H*W, 3) for robot pose (x, y, yaw)."""
         c, s = libm.cos(yaw), libm.sin(yaw)
@@ -104,10 +119,6 @@ class _Hits:
 
     def closer(self, t: np.ndarray, valid: np.ndarray) -> np.ndarray:
         return valid & (t > 1e-9) & (t < self.t)
-
-    def set(self, mask: np.ndarray, t: np.ndarray, rgb: np.ndarray) -> None:
-        self.t[mask] = t
-        self.rgb[mask] = rgb
 
 
 def _safe_div(a: np.ndarray | float, b: np.ndarray) -> np.ndarray:
@@ -141,23 +152,25 @@ def _room(hits: _Hits, arena: Arena, o: np.ndarray, d_all: np.ndarray) -> None:
     hits.rgb[missed] = rgb * 0.8
 
 
-def _walls(hits: _Hits, arena: Arena, o: np.ndarray, d: np.ndarray, light: Light) -> None:
-    """The four arena walls, seen from inside."""
+def _walls(hits: _Hits, arena: Arena, o: np.ndarray, plane: _FloorPlane, dz: np.ndarray, light: Light) -> None:
+    """The four arena walls, seen from inside (`plane`: the rays' floor-plane directions, `dz`
+    their height components)."""
     size_x, size_y = arena.size
+    dx, dy = plane.dx, plane.dy
     # The wall each ray heads for on each axis, one division per ray (the same quotients).
-    tx = _safe_div(np.where(d[:, 0] > 0, size_x - o[0], -o[0]), d[:, 0])
-    ty = _safe_div(np.where(d[:, 1] > 0, size_y - o[1], -o[1]), d[:, 1])
+    tx = _safe_div(np.where(dx > 0, size_x - o[0], -o[0]), dx)
+    ty = _safe_div(np.where(dy > 0, size_y - o[1], -o[1]), dy)
     t = np.minimum(tx, ty)
-    z = o[2] + d[:, 2] * t
-    mask = hits.closer(t, (z >= 0) & (z <= WALL_HEIGHT))
-    if not mask.any():
+    z = o[2] + dz * t
+    hit = np.flatnonzero(hits.closer(t, (z >= 0) & (z <= WALL_HEIGHT)))
+    if hit.size == 0:
         return
-    t, dm, z = t[mask], d[mask], z[mask]
-    p = o + dm * t[:, None]
-    on_x = tx[mask] <= ty[mask]
-    wall = np.where(on_x, np.where(dm[:, 0] > 0, 1, 3), np.where(dm[:, 1] > 0, 2, 0))
-    along = np.select([wall == 0, wall == 1, wall == 2], [p[:, 0], p[:, 1], size_x - p[:, 0]],
-                      size_y - p[:, 1])  # counter-clockwise coordinate along each wall
+    t, z, dxm, dym = t[hit], z[hit], dx[hit], dy[hit]
+    px, py = o[0] + dxm * t, o[1] + dym * t
+    on_x = tx[hit] <= ty[hit]
+    wall = np.where(on_x, np.where(dxm > 0, 1, 3), np.where(dym > 0, 2, 0))
+    # counter-clockwise coordinate along each wall
+    along = np.where(wall == 0, px, np.where(wall == 1, py, np.where(wall == 2, size_x - px, size_y - py)))
     normals = np.array([[0, 1, 0], [-1, 0, 0], [0, -1, 0], [1, 0, 0]], dtype=float)
     rgb = np.empty((len(t), 3))
     for w in range(4):
@@ -173,7 +186,8 @@ def _walls(hits: _Hits, arena: Arena, o: np.ndarray, d: np.ndarray, light: Light
         rgb[sel] = part * _shade(normals[w] @ light.direction, light.ambient)
     # A darker skirting strip where the walls meet the paper, as card walls have.
     rgb[z < 0.012] *= 0.55
-    hits.set(mask, t, rgb)
+    hits.t[hit] = t
+    hits.rgb[hit] = rgb
 
 
 class _FloorPlane:
@@ -194,10 +208,36 @@ def _candidates(o: np.ndarray, plane: _FloorPlane, centre: tuple[float, float], 
     """
     cx, cy = centre[0] - o[0], centre[1] - o[1]
     dx, dy = plane.dx, plane.dy
-    along = dx * cx + dy * cy
     cross = dx * cy - dy * cx
-    near = (cross * cross <= radius * radius * plane.norm2) & ((along > 0) | (cx * cx + cy * cy < radius**2))
-    return np.flatnonzero(near)
+    near = np.flatnonzero(cross * cross <= radius * radius * plane.norm2)
+    if cx * cx + cy * cy < radius**2:  # the camera inside the circle: every direction is ahead
+        return near
+    # Ahead of the camera: tested on the rays passing close only, the same values rays alone give.
+    return near[dx[near] * cx + dy[near] * cy > 0]
+
+
+def _may_reach(hits: _Hits, o: np.ndarray, d: np.ndarray, plane: _FloorPlane, idx: np.ndarray,
+               centre: tuple[float, float], radius: float, height: float) -> np.ndarray | None:
+    """Which of the candidate rays `idx` can still hit an object standing within `radius` of
+    `centre` up to `height`, or None for all of them (the camera inside that circle).
+
+    Any point of the object is at least D - radius from the camera across the floor (D: the
+    camera's distance to `centre`), so a ray gets there no sooner than t_min = (D - radius) /
+    |its floor direction|: one that already hit something closer (hits.t < t_min), or that
+    rises above `height` before t_min, cannot hit the object, and the exact test would turn it
+    down. A margin (a millionth of t_min, 1e-6 m in height) keeps every ray the exact test could
+    accept, rounding included, so the culled rays only save that test's work; the others go
+    through it unchanged.
+    """
+    cx, cy = centre[0] - o[0], centre[1] - o[1]
+    gap = float(np.sqrt(cx * cx + cy * cy)) - radius
+    if gap <= 1e-6:
+        return None
+    with np.errstate(divide="ignore"):
+        t_min = gap / np.sqrt(plane.norm2[idx])
+    t_min *= 1 - 1e-6
+    dz = d[idx, 2]
+    return (hits.t[idx] >= t_min) & ~((dz > 0) & (o[2] + dz * t_min > height + 1e-6))
 
 
 def _box(hits: _Hits, box: Box, o: np.ndarray, d: np.ndarray, plane: _FloorPlane, light: Light) -> None:
@@ -208,6 +248,11 @@ def _box(hits: _Hits, box: Box, o: np.ndarray, d: np.ndarray, plane: _FloorPlane
     to_local = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])
     ol = to_local @ (o - np.array([box.centre[0], box.centre[1], 0.0]))
     dl = d[idx] @ to_local.T
+    reach = _may_reach(hits, o, d, plane, idx, box.centre, float(np.hypot(*box.half)), box.height)
+    if reach is not None:
+        idx, dl = idx[reach], dl[reach]
+        if idx.size == 0:
+            return
     lo = np.array([-box.half[0], -box.half[1], 0.0])
     hi = np.array([box.half[0], box.half[1], box.height])
     t1, t2 = _safe_div(lo - ol, dl), _safe_div(hi - ol, dl)
@@ -260,35 +305,51 @@ def _cylinder(hits: _Hits, cyl: Cylinder, o: np.ndarray, d: np.ndarray, plane: _
     hits.rgb[idx[ok]] = rgb
 
 
+def _near(x: np.ndarray, y: np.ndarray, centre: tuple[float, float], reach: float) -> np.ndarray:
+    """Indices of the points with |x - cx| + |y - cy| < reach, ascending. A sum of two magnitudes
+    is no smaller than the first (rounding keeps that order), so only the points with
+    |x - cx| < reach can qualify: the sum is formed on those alone, with the same values."""
+    ax = np.abs(x - centre[0])
+    maybe = np.flatnonzero(ax < reach)
+    return maybe[ax[maybe] + np.abs(y[maybe] - centre[1]) < reach]
+
+
 def _contact_shadow(arena: Arena, xy: np.ndarray) -> np.ndarray:
     """Darkening of the paper close to walls and objects (soft ambient occlusion)."""
     x, y = xy[:, 0], xy[:, 1]
-    wall_d = np.minimum.reduce([x, arena.size[0] - x, y, arena.size[1] - y])
+    wall_d = np.minimum(np.minimum(x, arena.size[0] - x), np.minimum(y, arena.size[1] - y))
     factor = 1 - 0.22 * libm.exp(-wall_d / 0.05)
     for box in arena.all_boxes:
         reach = float(np.hypot(*box.half)) + 0.15  # the shadow is negligible beyond this
-        near = np.flatnonzero(np.abs(x - box.centre[0]) + np.abs(y - box.centre[1]) < 1.5 * reach)
+        near = _near(x, y, box.centre, 1.5 * reach)
+        if near.size == 0:
+            continue
         c, s = libm.cos(box.yaw), libm.sin(box.yaw)
         dx, dy = x[near] - box.centre[0], y[near] - box.centre[1]
-        local = np.stack([dx * c + dy * s, -dx * s + dy * c], axis=1)
-        dist = np.linalg.norm(np.maximum(np.abs(local) - np.asarray(box.half), 0.0), axis=1)
+        # The distance to the footprint, as np.linalg.norm computes it: sqrt(a * a + b * b).
+        a = np.maximum(np.abs(dx * c + dy * s) - box.half[0], 0.0)
+        b = np.maximum(np.abs(-dx * s + dy * c) - box.half[1], 0.0)
+        dist = np.sqrt(a * a + b * b)
         factor[near] *= 1 - 0.45 * libm.exp(-dist / 0.025)
     for cyl in arena.cylinders:
         reach = cyl.radius + 0.15
-        near = np.flatnonzero(np.abs(x - cyl.centre[0]) + np.abs(y - cyl.centre[1]) < 1.5 * reach)
+        near = _near(x, y, cyl.centre, 1.5 * reach)
+        if near.size == 0:
+            continue
         dist = np.maximum(np.hypot(x[near] - cyl.centre[0], y[near] - cyl.centre[1]) - cyl.radius, 0.0)
         factor[near] *= 1 - 0.45 * libm.exp(-dist / 0.025)
     return factor
 
 
-def _floor(hits: _Hits, arena: Arena, o: np.ndarray, d: np.ndarray, light: Light) -> None:
-    t = _safe_div(-o[2], d[:, 2])
-    p = o[:2] + d[:, :2] * np.where(np.isfinite(t), t, 0.0)[:, None]
-    inside = (p[:, 0] >= 0) & (p[:, 0] < arena.size[0]) & (p[:, 1] >= 0) & (p[:, 1] < arena.size[1])
-    mask = hits.closer(t, (d[:, 2] < 0) & inside)
-    if not mask.any():
+def _floor(hits: _Hits, arena: Arena, o: np.ndarray, plane: _FloorPlane, light: Light, camera: Camera) -> None:
+    # Only the rays heading down reach the floor: the others are never closer than what they hit.
+    down, t_down = camera._floor_rays
+    px, py = o[0] + plane.dx[down] * t_down, o[1] + plane.dy[down] * t_down
+    inside = (px >= 0) & (px < arena.size[0]) & (py >= 0) & (py < arena.size[1])
+    keep = np.flatnonzero(inside & (t_down < hits.t[down]))
+    if keep.size == 0:
         return
-    xy = p[mask]
+    xy = np.stack([px[keep], py[keep]], axis=1)
     ny, nx, _ = arena.floor.shape
     # Bilinear texture lookup: nearest-texel steps would show on the lines close to the camera.
     fx = np.clip(xy[:, 0] / arena.texel - 0.5, 0, nx - 1.001)
@@ -301,7 +362,9 @@ def _floor(hits: _Hits, arena: Arena, o: np.ndarray, d: np.ndarray, light: Light
     tex = ((texels.take(k, axis=0) * (1 - wx) + texels.take(k + 1, axis=0) * wx) * (1 - wy)
            + (texels.take(k + nx, axis=0) * (1 - wx) + texels.take(k + nx + 1, axis=0) * wx) * wy)
     rgb = tex * (_shade(light.direction[2], light.ambient) * _contact_shadow(arena, xy))[:, None]
-    hits.set(mask, t[mask], rgb)
+    hit = down[keep]
+    hits.t[hit] = t_down[keep]
+    hits.rgb[hit] = rgb
 
 
 def _modulate(hits: _Hits, o: np.ndarray, d: np.ndarray, modulation: Callable[[np.ndarray], np.ndarray]) -> None:
@@ -321,10 +384,10 @@ def render(arena: Arena, camera: Camera, x: float, y: float, yaw: float,
     light = DEFAULT_LIGHT if light is None else light
     o, d = camera.rays(x, y, yaw)
     hits = _Hits(len(d))
-    _walls(hits, arena, o, d, light)
-    _floor(hits, arena, o, d, light)
-    _room(hits, arena, o, d)
     plane = _FloorPlane(d)
+    _walls(hits, arena, o, plane, camera._rays_up, light)
+    _floor(hits, arena, o, plane, light, camera)
+    _room(hits, arena, o, d)
     for box in arena.all_boxes:
         _box(hits, box, o, d, plane, light)
     for cyl in arena.cylinders:

@@ -21,6 +21,7 @@ Each run becomes a list of `OutMessage`s: camera images (raw rgb8 and/or JPEG), 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import cv2
@@ -244,17 +245,29 @@ def _trajectory(spec: RunSpec, route: Route, phase: np.ndarray):
     return pose, speed
 
 
+@functools.cache
+def _vignetting(h: int, w: int) -> np.ndarray:
+    """The lens's fall-off (h, w, 1) over an h x w image: the same for every view, made once."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    r2 = ((xx - (w - 1) / 2) / (w / 2)) ** 2 + ((yy - (h - 1) / 2) / (w / 2)) ** 2
+    falloff = (1.0 - 0.18 * r2)[:, :, None]
+    falloff.flags.writeable = False  # shared by every call
+    return falloff
+
+
 def apply_sensor(radiance: np.ndarray, spec: RunSpec, rng: np.random.Generator) -> np.ndarray:
     """Radiance -> camera image: exposure, vignetting, lens blur, noise, 8-bit quantisation."""
     h, w, _ = radiance.shape
-    yy, xx = np.mgrid[0:h, 0:w]
-    r2 = ((xx - (w - 1) / 2) / (w / 2)) ** 2 + ((yy - (h - 1) / 2) / (w / 2)) ** 2
-    img = radiance * (1.0 - 0.18 * r2)[:, :, None]
+    img = radiance * _vignetting(h, w)
     img = spec.contrast * (img - 0.5) + 0.5 + spec.brightness
     sigma = float(np.hypot(0.5, spec.blur_px))  # every lens blurs a little
     img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), sigmaX=sigma, sigmaY=sigma)
     img = img * 255.0 + rng.normal(0.0, spec.noise_dn, size=img.shape)
-    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+    # np.round to whole numbers is np.rint (half to even); rounding and clipping in place give
+    # the same bytes without two fresh image-sized temporaries, which cost about 1 ms a view.
+    np.rint(img, out=img)
+    np.clip(img, 0, 255, out=img)
+    return img.astype(np.uint8)
 
 
 def _route(spec: RunSpec) -> Route:
