@@ -114,6 +114,9 @@ def write_localisation_report(results: list[CaseResult], out_dir: Path, formats:
     return written
 
 
+LEGEND_ROWS = 24  # methods per legend column of a precision-recall figure
+
+
 def _pr_figures(results: list[CaseResult], out_dir: Path) -> list[Path]:
     from sdmtool.report.plots import plt, save_figure
 
@@ -138,6 +141,10 @@ def _pr_figures(results: list[CaseResult], out_dir: Path) -> list[Path]:
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1.02)
         ax.set_title(f"Precision-recall: {route}", fontsize=9)
-        ax.legend(fontsize=6, loc="lower left")
+        # Beside the axes, not over the curves: a column per LEGEND_ROWS methods, the figure
+        # widened to hold them (a recipe of 12 cases draws over 30 curves).
+        columns = max(1, -(-len(drawn) // LEGEND_ROWS))
+        fig.set_size_inches(4.8 + 3.3 * columns, 4.5)
+        fig.legend(fontsize=6, loc="outside right upper", ncols=columns, frameon=False)
         written += save_figure(fig, out_dir / f"localisation_pr_{k}")
     return written
