@@ -83,8 +83,15 @@ def reproduce(tree: Path, *, wait: bool = False, **env: str) -> subprocess.Popen
     clean = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES")}
     clean.update(env, WAITING=str(tree.parent / "waiting"))
     command = ["make", "--no-print-directory", "reproduce", f"SDM={tree.parent / 'sdmtool'}", "REPRODUCE_JOBS=2"]
+    # SIGINT as a terminal's foreground job has it: a shell ignores it in what it starts in the
+    # background (`... &`), and make keeps an inherited ignore, so a suite started that way never
+    # saw make stop.
     return subprocess.Popen(command, cwd=tree, env=clean, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_default_sigint)
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def finished(process: subprocess.Popen) -> tuple[int, str]:
