@@ -54,8 +54,9 @@ def test_navigation_estimate_by_hand(tmp_path, data_dir):
     assert f.parts["hard locations"] == row * 2000
     # Two 64-row batches of int64 distances at once, plus the activation bookkeeping.
     assert f.parts["scan buffers"] == 1000 * (8 * 128 + 40)
-    # Every test frame's int64 distances to every location: no [truth], so the two runs' (2 x 12 rows).
-    assert f.parts["frame distances"] == 8 * 1000 * 24
+    # A chunk of test frames' int64 distances to every location and their float64 copy: the
+    # runs are shorter than a chunk, so 12 rows; no [truth], so no scoring matrices.
+    assert f.parts["frame distances"] == 2 * 8 * 1000 * 12 and "scoring" not in f.parts
     # 12 frames learnt + 2 x 12 replayed, 2664 bytes each (0/1 per bit), four times over.
     assert f.parts["encoded runs"] == 4 * 36 * 2664
     assert f.parts["dataset"] == 3 * (12 * 16 * 20 + 2 * 12 * 8 + 12)

@@ -27,7 +27,7 @@ from sdmtool.experiments.metrics import (
     query_positions,
     summarise_distances,
 )
-from sdmtool.experiments.place_recognition import place_recognition
+from sdmtool.experiments.place_recognition import place_recognition, run_reads
 from sdmtool.experiments.setup import (
     CaseMemory,
     pick_runs,
@@ -56,28 +56,29 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
         memory, radius, noise = learnt.for_run(items)
         source = "closest" if case.protocol.predict == "closest" else "data"
         label = dataset.sequences[t].label
-        # Every frame's distances (for the export and the scoring), scanned once for the read too;
-        # a chunk of frames at a time, so the run's bar can say how far the read is (each frame's
-        # read is its own: the chunks change no number).
-        all_distances = memory.distances_many(items[:0]) if len(items) == 0 else None
-        recalls = []
+        # A chunk of frames at a time (so the run's bar can say how far the read is): each frame's
+        # distances to every location, scanned once, serve its read, its distance statistics and
+        # what the scoring needs of it (`RunReads`), and are then dropped: no (frames x locations)
+        # matrix is kept. Each frame's read is its own: the chunks change no number.
+        scored = run_reads(case, memory, codec) if case.truth is not None else None
+        recalls, predicted_parts, statistics = [], [], []
         for block in progress.chunks(f"read {label}", len(items)):
             rows = memory.distances_many(items[block])
-            if all_distances is None:
-                all_distances = np.empty((len(items), rows.shape[1]), dtype=rows.dtype)
-            all_distances[block] = rows
             # "closest" uses no read-out: skip it (it sums every activated location for every frame).
-            recalls += memory.read_many(items[block], read_out=source == "data", distances=all_distances[block])
-        recalled = np.stack([getattr(r, source) for r in recalls])
-        predicted = codec.decode(recalled)["i"].astype(np.int64)
+            chunk = memory.read_many(items[block], read_out=source == "data", distances=rows)
+            recalls += chunk
+            predicted_parts.append(codec.decode(np.stack([getattr(r, source) for r in chunk]))["i"].astype(np.int64))
+            # Per row, in blocks of 256 frames: no full-size float64 copy and partition of the rows.
+            statistics += [query_distances(rows[s: s + 256]) for s in range(0, len(rows), 256)]
+            if scored is not None:
+                scored.add(rows, predicted_parts[-1])
+        predicted = np.concatenate(predicted_parts) if predicted_parts else np.zeros(0, dtype=np.int64)
         activated = np.array([r.n_activated for r in recalls], dtype=np.int64)
         fallback = np.array([r.fallback for r in recalls], dtype=bool)
         fallbacks = int(fallback.sum())
         errors = prediction_errors(predicted)
         # The distance queries are some of the rows of every frame's distances.
-        # Per row, in blocks of 256 frames: no full-size float64 copy and partition of the matrix.
-        frame_distances = np.concatenate([query_distances(all_distances[s: s + 256])
-                                          for s in range(0, len(all_distances), 256)] or [np.zeros((0, 3))])
+        frame_distances = np.concatenate(statistics or [np.zeros((0, 3))])
         mine = picked[(picked >= offsets[k]) & (picked < offsets[k + 1])] - offsets[k]
         if mine.size:
             per_query.append(frame_distances[mine])
@@ -94,8 +95,8 @@ def run_navigation(case: Case, dataset: Dataset) -> tuple[dict, dict[str, np.nda
                 **predicted_index_stats(predicted, len(stored)),
             }
         )
-        if case.truth is not None:  # scored against the truth after every run is read
-            reads.append((predicted, all_distances, memory))
+        if scored is not None:  # scored against the truth after every run is read
+            reads.append(scored)
         arrays[f"predicted_index/{label}"] = predicted
         arrays[f"activated/{label}"] = activated
         arrays[f"fallback/{label}"] = fallback

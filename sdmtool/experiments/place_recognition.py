@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections import OrderedDict
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -172,18 +173,71 @@ def _sequence_answers(distances: np.ndarray, places: np.ndarray, length: int, co
     weighted by distance) vote for the places they hold; the votes of the last `length` frames are
     summed along `velocities` (experiments/sequence_read.py). Score: minus the margin of the best
     place over the best one outside it (lower = more confident)."""
+    nearest = _nearest_parts(distances, places, copies, 0)
+    return _sequence_from_nearest([nearest], places, len(distances), length, n_places, velocities)
+
+
+def _nearest_parts(distances: np.ndarray, places: np.ndarray, copies: int,
+                   first_row: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(row, written location, weight) of each frame's 3-per-copy nearest written locations, rows
+    numbered from `first_row`: what the sequence read's votes are made of."""
     written = np.flatnonzero(places >= 0)
     k = DEFAULT_K_PER_COPY * int(copies)
     parts = []
     for block in _row_blocks(len(distances), len(written)):  # no (frames, written) copy at once
         rows, locs, weights = nearest_weighted(distances[block][:, written], k, True)
-        parts.append((rows + block.start, locs, weights))
-    rows, locs, weights = (np.concatenate(a) for a in zip(*parts, strict=True)) if parts else (
-        np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+        parts.append((rows + block.start + first_row, locs, weights))
+    if not parts:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)
+    return tuple(np.concatenate(a) for a in zip(*parts, strict=True))  # type: ignore[return-value]
+
+
+def _sequence_from_nearest(nearest: list[tuple[np.ndarray, np.ndarray, np.ndarray]], places: np.ndarray,
+                           n_frames: int, length: int, n_places: int,
+                           velocities: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The sequence read's (top places, score) from the frames' nearest locations, in frame order."""
+    written = np.flatnonzero(places >= 0)
+    nearest = nearest or [(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))]
+    rows, locs, weights = (np.concatenate(a) for a in zip(*nearest, strict=True))
     codes = (np.arange(len(written) + 1, dtype=np.int64), places[written], np.ones(len(written)))
-    votes = place_votes(codes, rows, locs, weights, len(distances), n_places)
+    votes = place_votes(codes, rows, locs, weights, n_frames, n_places)
     top, margin = sequence_top(votes, length, velocities=velocities, top=min(TOP_N, n_places))
     return top.astype(np.int64), -margin.astype(np.float64)
+
+
+@dataclass
+class RunReads:
+    """What the scoring needs of one test run's reads, gathered a chunk of frames at a time as the
+    replay reads them (`add`), so that no (frames x locations) distance matrix is kept: 4 GB for
+    10,000 test frames over 50,000 locations. Every part is a function of its frame's own row of
+    distances, so the chunks change no number."""
+
+    places: np.ndarray  # the learnt place each hard location holds (-1: none), `location_places`
+    copies: int
+    closest_ranking: bool  # the closest location's own ranking too (predict = "read")
+    sequence: bool  # the sequence read's nearest locations too
+    parts: dict[str, list] = field(default_factory=dict)
+    frames: int = 0
+
+    def add(self, distances: np.ndarray, predicted: np.ndarray) -> None:
+        """The next frames' distances to every location and the read's predicted indices."""
+        closest_place = np.empty(len(distances), dtype=self.places.dtype)
+        score = np.empty(len(distances), dtype=np.float64)
+        for block in _row_blocks(len(distances), distances.shape[1]):
+            masked = np.where(self.places[None, :] >= 0, distances[block], np.inf)
+            closest_place[block] = self.places[np.argmin(masked, axis=1)]
+            score[block] = masked.min(axis=1).astype(np.float64)
+        got = {"score": score, "sdm": sdm_ranking(distances, self.places, predicted)}
+        if self.closest_ranking:
+            got["sdm-closest"] = sdm_ranking(distances, self.places, closest_place)
+        if self.sequence:
+            got["nearest"] = _nearest_parts(distances, self.places, self.copies, self.frames)
+        for key, value in got.items():
+            self.parts.setdefault(key, []).append(value)
+        self.frames += len(distances)
+
+    def joined(self, key: str) -> np.ndarray:
+        return np.concatenate(self.parts[key]) if self.parts.get(key) else np.zeros(0)
 
 
 def baseline_answers(method: str, learnt: Sequence, test: Sequence, learnt_codes: np.ndarray,
@@ -293,11 +347,17 @@ def _finite(metrics: dict) -> dict:
     return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()}
 
 
+def run_reads(case: Case, memory, codec: Codec) -> RunReads:
+    """An empty `RunReads` for one test run of `case` read from `memory`."""
+    return RunReads(location_places(memory, codec), int(memory.copies), case.protocol.predict == "read",
+                    bool(case.protocol.sequence))
+
+
 def place_recognition(case: Case, dataset: Dataset, learn: int, tests: list[int], codec: Codec,
                       stored: np.ndarray, test_items: list[np.ndarray],
-                      reads: list[tuple[np.ndarray, np.ndarray, object]]) -> tuple[dict, dict[str, np.ndarray]]:
-    """Score the SDM's reads of each test run (`reads[k]`: predicted index, every frame's distances
-    to every location, the memory read) and the recipe's baselines against the truth.
+                      reads: list[RunReads]) -> tuple[dict, dict[str, np.ndarray]]:
+    """Score the SDM's reads of each test run (`reads[k]`, gathered as the replay read them) and
+    the recipe's baselines against the truth.
 
     Returns (the metrics for the result record, arrays: each method's precision-recall curve)."""
     spec = case.truth
@@ -306,22 +366,17 @@ def place_recognition(case: Case, dataset: Dataset, learn: int, tests: list[int]
     learnt = dataset.sequences[learn]
     numbers = codec.storage_kind == "numbers"
     per_run: dict[str, dict[str, tuple[np.ndarray, np.ndarray, Truth]]] = {}
-    for t, items, (predicted, distances, memory) in zip(tests, test_items, reads, strict=True):
+    for t, items, read in zip(tests, test_items, reads, strict=True):
         seq = dataset.sequences[t]
         truth = run_truth(spec, dataset, learn, t)
-        places = location_places(memory, codec)
-        closest_place = np.empty(len(distances), dtype=places.dtype)
-        score = np.empty(len(distances), dtype=np.float64)
-        for block in _row_blocks(len(distances), distances.shape[1]):
-            masked = np.where(places[None, :] >= 0, distances[block], np.inf)
-            closest_place[block] = places[np.argmin(masked, axis=1)]
-            score[block] = masked.min(axis=1).astype(np.float64)
-        answers = {"sdm": (sdm_ranking(distances, places, predicted), score, truth)}
-        if case.protocol.predict == "read":
-            answers["sdm-closest"] = (sdm_ranking(distances, places, closest_place), score, truth)
+        score = read.joined("score").astype(np.float64)
+        answers = {"sdm": (read.joined("sdm").astype(np.int64), score, truth)}
+        if read.closest_ranking:
+            answers["sdm-closest"] = (read.joined("sdm-closest").astype(np.int64), score, truth)
         for length in case.protocol.sequence:
-            answers[f"sequence-{length}"] = (*_sequence_answers(distances, places, length, memory.copies, len(learnt),
-                                                                  sequence_velocities(*case.protocol.velocities)), truth)
+            answers[f"sequence-{length}"] = (*_sequence_from_nearest(read.parts.get("nearest", []), read.places, read.frames,
+                                                                       length, len(learnt),
+                                                                       sequence_velocities(*case.protocol.velocities)), truth)
         baselines = route_baselines(case.protocol.baselines, learnt, seq, stored[:, sel], items[:, sel], numbers,
                                     tuple(case.protocol.velocities))
         for method in case.protocol.baselines:

@@ -5,8 +5,9 @@ The estimate follows what the protocols allocate (docs/reliability.md lists ever
 locations (addresses, contents, write counts; Randomised Reallocation grows its arrays by 1.5x and
 copies them while growing, and navigation builds the next test run's memory while the previous
 one is still held), the scan buffers (a batch of SCAN_BATCH distance rows, the distance-query
-block and its copies), a navigation replay's frame distances (every test frame's row, kept for
-the scoring), the encoded runs, the dataset itself and the process (Python, numpy,
+block and its copies), a navigation replay's frame distances (a chunk of test frames' rows at a
+time) and its scoring's (test frames x learnt frames) matrices, the encoded runs, the dataset
+itself and the process (Python, numpy,
 numba's compiled kernels). With Randomised Reallocation the number of hard locations is bounded
 by items learnt x copies (each datum gets `copies` locations of its own), capped by
 `memory.n_locations` when set; the estimate uses that bound.
@@ -23,6 +24,7 @@ import numpy as np
 
 from sdmtool.dataset import Dataset
 from sdmtool.errors import DatasetError, RecipeError, UsageError
+from sdmtool.experiments.progress import CHUNK_FRAMES  # frames a navigation replay reads at once
 from sdmtool.recipe.model import Case
 
 # RSS of a worker process after importing sdmtool and compiling the kernels of a small case:
@@ -159,14 +161,17 @@ def _replay(case: Case, dataset: Dataset) -> Footprint:
     # queries with their float64 and partitioned copies, the calibration frames; 8 bytes each.
     rows_at_once = max(2 * SCAN_BATCH, 3 * queries, 2 * m.calibration_frames)
     parts.add("scan buffers", n * (8 * rows_at_once + _ACTIVATION_BYTES))
-    # Navigation: every test frame's distances to every location (8 bytes each), for the read and
-    # the scoring; with a [truth] every test run's are kept until all are scored, otherwise the
-    # next run's are made while the last run's are still held.
+    # Navigation reads a chunk of frames at a time: each chunk's distances to every location
+    # (8 bytes each) and its float64 copy for the read. With a [truth], the scoring's (test frames x
+    # learnt frames) float64 matrices: the baselines' difference matrix and the sequence read's
+    # votes, one at a time, each with a copy while it is ranked.
     matrix = 0
     if case.protocol.name == "navigation-replay" and tests:
-        lengths = sorted((frames[t] for t in tests), reverse=True)
-        matrix = 8 * n * (sum(lengths) if case.truth is not None else sum(lengths[:2]))
+        longest = max(frames[t] for t in tests)
+        matrix = 2 * 8 * n * min(CHUNK_FRAMES, longest)
         parts.add("frame distances", matrix)
+        if case.truth is not None and (proto.baselines or proto.sequence):
+            parts.add("scoring", 2 * 8 * longest * items)
     if case.storage == "numbers":
         # A numbers write blends every row it writes in float64 (old rows, difference, scaled, sum):
         # with learning radius 0 those are the datum's `copies` locations; a learning radius above 0
