@@ -95,10 +95,10 @@ reproduce: venv
 	  if [ -d reports ]; then mv reports $(STAGE_ROOT)/previous; fi; \
 	  mv $(STAGE) reports || { mv $(STAGE_ROOT)/previous reports; exit 1; }; rm -rf $(STAGE_ROOT)
 
-# The long route of reports/baselines/ (2,000 learnt views under other conditions) is simulated,
+# The long route of reports/baselines/ (3,000 learnt views under other conditions) is simulated,
 # not shipped (the shipped recordings stay small): rendered again only when the simulator changes,
 # kept in .cache/ between runs; it is rendered and ingested in a lane of its own beside the others.
-LONG_FRAMES := 2000
+LONG_FRAMES := 3000
 LONG_REC := .cache/recordings/hall$(LONG_FRAMES)
 $(LONG_REC)/.made: $(wildcard sdmtool/sim/*.py) $(wildcard sdmtool/sources/write.py)
 	mkdir -p $(LONG_REC)
