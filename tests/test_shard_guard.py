@@ -106,7 +106,7 @@ def test_the_example_on_workers_too_small_even_together_is_refused_before_anythi
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in result.output, result.output
     assert lines[0].startswith("error: case sharded-needed needs about ")
-    assert "split over all 2 workers (memory.shards = 2)" in lines[0] and "lower memory.n_locations (now 120000)" in lines[0]
+    assert "split over all 2 workers (memory.shards = 2)" in lines[0] and "lower memory.n_locations (now 110000)" in lines[0]
     assert not (lizard / "refused").exists() or not any((lizard / "refused").rglob("*.json"))  # nothing half-written
 
 
