@@ -145,12 +145,19 @@ def new_recipe(dataset_dir: str | Path, recipe_path: str | Path, *, learn: str |
         body, notes = _navigation(dataset, learn, tests, frames, queries)
         description = "Navigation replay, the three modes with 1 and 5 copies, answered by the closest location"
     else:
-        body, notes = _manipulation(dataset, learn, queries, measured=loops is not None), []
+        steps = arm_steps(dataset, learn)
+        body, notes = _manipulation(dataset, learn, queries, steps), []
         description = "Manipulation closed loop, the three modes with 1 and 5 copies, radius measured from the learning run"
-    text = "\n".join([*head, f"description = {_q(description)}", "", *runs, *body]).rstrip() + "\n"
+
+    def recipe_text(body: list[str]) -> str:
+        return "\n".join([*head, f"description = {_q(description)}", "", *runs, *body]).rstrip() + "\n"
+
+    text = recipe_text(body)
     if dataset.kind == "manipulation" and loops is not None:
-        text, chosen = _arm_read_outs(text, recipe_path, dataset, loops)
-        notes = [*notes, chosen]
+        # The rule's recipe gives the cases to measure; the recipe is then written with the choices.
+        choices, chosen = _measure_arm(text, recipe_path, dataset, steps, loops)
+        text = recipe_text(_manipulation(dataset, learn, queries, steps, choices))
+        notes = [chosen]
     return NewRecipe(text, learn, tuple(tests), (*run_lines, *notes))
 
 
@@ -518,7 +525,23 @@ def view_distinctness(images: np.ndarray, queries: int = DISTINCT_QUERIES) -> Di
     return Distinctness(len(picks), float(adjacent_nearest / len(picks)), float(np.median(ratios)))
 
 
-def _manipulation(dataset: Dataset, learn: str, queries: int, measured: bool = False) -> list[str]:
+# What recipe new chose for an arm mode: the radius as a share of the median step, the read-out,
+# and what it measured on the way there ((share, read-out) -> (loops reaching the end, loops)).
+ArmChoice = tuple[float, str, dict[tuple[float, str], tuple[int, int]]]
+
+
+def arm_steps(dataset: Dataset, learn: str) -> dict[str, float]:
+    """Each mode's median step between consecutive addresses of the learning run (`median_step`)."""
+    index = [s.label for s in dataset.sequences].index(learn)
+    return {code: median_step(dataset, code, index) for _, code in MODES}
+
+
+def _manipulation(dataset: Dataset, learn: str, queries: int, steps: dict[str, float],
+                  choices: dict[str, ArmChoice] | None = None) -> list[str]:
+    """The manipulation recipe's body: each mode's radius half its median step (`steps`), the
+    summed read; or, with `choices` (measured, `_measure_arm`), the chosen share and read-out with
+    the counts that chose them."""
+    measured = choices is not None
     outline = dataset.outline()
     joints = list(outline.joint_names)
     pose = "with the tool pose (x, y, z, roll, pitch, yaw)" if outline.has_pose else "no tool pose (joints only)"
@@ -549,12 +572,17 @@ def _manipulation(dataset: Dataset, learn: str, queries: int, measured: bool = F
         "# the copies at half the radius from their datum, rounded down, so always inside the radius,",
         "# never at it.",
     ]
-    index = [s.label for s in dataset.sequences].index(learn)
     for mode, code in MODES:
-        step = median_step(dataset, code, index)
-        radius = _round_radius(step / 2, code)
+        step = steps[code]
+        share, predict, counts = (choices or {}).get(mode, (0.5, "read", {}))
+        radius = _round_radius(step * share, code)
         spread = _round_spread(radius, code)
         lines += ["", "[[variant]]", f"name = {_q(mode)}", f"encoding = {{ name = {_q(code)} }}"]
+        if counts:
+            tried = "; ".join(f"radius {_SHARE_NAMES[sh]} the step ({_round_radius(step * sh, code):g}), "
+                              f"{_READ_OUT_NAMES[pr]}: {d} of {n}" for (sh, pr), (d, n) in counts.items())
+            lines += ["# Measured by closed loops from every test run's start, 1 and 5 copies, loops reaching the end:",
+                      f"# {tried}."]
         if spread == 0:
             unit = "unit" if code == "arithmetic" else "bit"
             lines.append(f"# Radius {radius:g} {unit}: half of it rounds down to spread 0, the copies on their datum's address"
@@ -563,7 +591,10 @@ def _manipulation(dataset: Dataset, learn: str, queries: int, measured: bool = F
             lines.append(f"# The median step ({step:g} bits) is under 2: radius 1 reaches the next datum's address too, so reads"
                          " may blend neighbours and the loop stall; radius = 0 (exact matches; the start falls back to the"
                          " nearest location) avoids that.")
-        lines.append(f"memory = {{ radius = {radius:g}, spread = {spread:g} }}   # median step {step:g}")
+        share_note = f", radius {_SHARE_NAMES[share]} of it" if measured else ""
+        lines.append(f"memory = {{ radius = {radius:g}, spread = {spread:g} }}   # median step {step:g}{share_note}")
+        if predict == "closest":
+            lines.append('protocol = { predict = "closest" }')
     return lines
 
 
@@ -574,6 +605,7 @@ def _manipulation(dataset: Dataset, learn: str, queries: int, measured: bool = F
 # third reaches the end from every start in every mode.
 ARM_CHOICES = ((0.5, "read"), (1 / 3, "read"), (0.25, "read"), (0.5, "closest"), (1 / 3, "closest"), (0.25, "closest"))
 _SHARE_NAMES = {0.5: "half", 1 / 3: "a third", 0.25: "a quarter"}
+_READ_OUT_NAMES = {"read": "summed read", "closest": "closest location"}
 
 
 def choose_arm_setting(counts: dict[tuple[float, str], tuple[int, int]]) -> tuple[float, str]:
@@ -584,23 +616,22 @@ def choose_arm_setting(counts: dict[tuple[float, str], tuple[int, int]]) -> tupl
     return next(c for c in tried if counts[c][0] == best)
 
 
-def _arm_read_outs(text: str, recipe_path: Path, dataset: Dataset, loops: LoopRunner) -> tuple[str, str]:
-    """The recipe text with each mode's radius and read-out chosen by its measured loops, tried in
-    ARM_CHOICES' order until one reaches the end from every start with 1 and 5 copies (a comment
-    with the counts; the variant's radius and spread, and `protocol.predict` where it is not the
-    summed read), and the line the command prints about it."""
+def _measure_arm(text: str, recipe_path: Path, dataset: Dataset, steps: dict[str, float],
+                 loops: LoopRunner) -> tuple[dict[str, ArmChoice], str]:
+    """Each mode's radius and read-out, tried in ARM_CHOICES' order on the cases of the rule's
+    recipe `text` until one reaches the end from every start with 1 and 5 copies; and the line
+    the command prints about them."""
     import tomllib
 
     from sdmtool.recipe.load import recipe_from_dict
 
     cases = recipe_from_dict(tomllib.loads(text), path=recipe_path).cases
-    index = [s.label for s in dataset.sequences].index(cases[0].dataset.learn)
+    choices: dict[str, ArmChoice] = {}
     said = []
     for mode, code in MODES:
-        step = median_step(dataset, code, index)
         counts: dict[tuple[float, str], tuple[int, int]] = {}
         for share, predict in ARM_CHOICES:
-            radius = _round_radius(step * share, code)
+            radius = _round_radius(steps[code] * share, code)
             reached, total = 0, 0
             for case in (c for c in cases if c.name.startswith(f"{mode}_")):
                 memory = case.memory.model_copy(update={"radius": radius, "spread": _round_spread(radius, code)})
@@ -611,27 +642,11 @@ def _arm_read_outs(text: str, recipe_path: Path, dataset: Dataset, loops: LoopRu
             if reached == total:
                 break
         share, predict = choose_arm_setting(counts)
-        radius = _round_radius(step * share, code)
-        spread = _round_spread(radius, code)
-        tried = "; ".join(f"radius {_SHARE_NAMES[sh]} the step ({_round_radius(step * sh, code):g}), "
-                          f"{'summed read' if pr == 'read' else 'closest location'}: {d} of {n}"
-                          for (sh, pr), (d, n) in counts.items())
-        lines = ["# Measured by closed loops from every test run's start, 1 and 5 copies, loops reaching the end:",
-                 f"# {tried}."]
-        variant = f"[[variant]]\nname = {_q(mode)}\nencoding = {{ name = {_q(code)} }}\n"
-        assert variant in text
-        body_start = text.index(variant) + len(variant)
-        memory_line = re.compile(r"memory = \{ radius = [0-9.]+, spread = [0-9.]+ \}   # median step [0-9.e+-]+\n")
-        found = memory_line.search(text, body_start)
-        assert found is not None
-        keys = [f"memory = {{ radius = {radius:g}, spread = {spread:g} }}   # median step {step:g}, radius {_SHARE_NAMES[share]} of it"]
-        if predict == "closest":
-            keys.append('protocol = { predict = "closest" }')
-        text = text[:body_start] + "\n".join(lines) + "\n" + text[body_start:found.start()] + "\n".join(keys) + "\n" + text[found.end():]
+        choices[mode] = (share, predict, counts)
         reached, total = counts[(share, predict)]
-        said.append(f"{mode} radius {radius:g}, {'summed read' if predict == 'read' else 'closest location'} "
+        said.append(f"{mode} radius {_round_radius(steps[code] * share, code):g}, {_READ_OUT_NAMES[predict]} "
                     f"({reached} of {total} loops reach the end)")
-    return text, "Arm radius and read-out per mode, measured by closed loops from the test runs' starts: " + "; ".join(said) + "."
+    return choices, "Arm radius and read-out per mode, measured by closed loops from the test runs' starts: " + "; ".join(said) + "."
 
 
 def median_step(dataset: Dataset, encoding: str, learn: int = 0) -> float:
