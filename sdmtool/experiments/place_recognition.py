@@ -167,16 +167,6 @@ def _sdm_ranking_block(distances: np.ndarray, places: np.ndarray, first: np.ndar
     return ranked
 
 
-def _sequence_answers(distances: np.ndarray, places: np.ndarray, length: int, copies: int,
-                      n_places: int, velocities: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """The memory's own sequence read of one test run: each frame's nearest locations (3 per copy,
-    weighted by distance) vote for the places they hold; the votes of the last `length` frames are
-    summed along `velocities` (experiments/sequence_read.py). Score: minus the margin of the best
-    place over the best one outside it (lower = more confident)."""
-    nearest = _nearest_parts(distances, places, copies, 0)
-    return _sequence_from_nearest([nearest], places, len(distances), length, n_places, velocities)
-
-
 def _nearest_parts(distances: np.ndarray, places: np.ndarray, copies: int,
                    first_row: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(row, written location, weight) of each frame's 3-per-copy nearest written locations, rows
@@ -195,7 +185,11 @@ def _nearest_parts(distances: np.ndarray, places: np.ndarray, copies: int,
 def _sequence_from_nearest(nearest: list[tuple[np.ndarray, np.ndarray, np.ndarray]], places: np.ndarray,
                            n_frames: int, length: int, n_places: int,
                            velocities: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """The sequence read's (top places, score) from the frames' nearest locations, in frame order."""
+    """The memory's own sequence read of one test run, from its frames' nearest locations in frame
+    order (`_nearest_parts`): each frame's nearest locations (3 per copy, weighted by distance)
+    vote for the places they hold; the votes of the last `length` frames are summed along
+    `velocities` (experiments/sequence_read.py). (top places, score): the score is minus the
+    margin of the best place over the best one outside it (lower = more confident)."""
     written = np.flatnonzero(places >= 0)
     nearest = nearest or [(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))]
     rows, locs, weights = (np.concatenate(a) for a in zip(*nearest, strict=True))
