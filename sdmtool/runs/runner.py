@@ -157,7 +157,6 @@ def _execute(payload: dict[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndar
                 f"(sha256 {have[:12]}, expected {expected[:12]}); run the command again"
             )
     started = time.perf_counter()
-    from sdmtool.experiments import progress
     from sdmtool.memory.sharded import shards_released
 
     sink = payload.get("progress_file")  # where learning and reading say how far they are
@@ -310,15 +309,16 @@ class _Sweep:
         self.told: set[tuple[int | None, str]] = set()
         self.progress = progress
         self.bar = tqdm(total=len(todo), desc="cases", unit="case", disable=None if progress else True, leave=False)
-        # Where the running cases say how far they are (experiments/progress.py), shown on the bar.
-        self.progress_dir = Path(tempfile.mkdtemp(prefix="sdmtool-progress-")) if progress and not self.bar.disable else None
+        # Where the running cases say how far they are (experiments/progress.py), set up by drive.
+        self.progress_dir: Path | None = None
 
     def drive(self, executor: cf.Executor) -> None:
-        if isinstance(executor, _InlineExecutor) and self.progress_dir is not None:
-            # A case run here blocks the loop below: its progress goes straight to the bar.
-            shutil.rmtree(self.progress_dir, ignore_errors=True)
-            self.progress_dir = None
-            progress.report_to(lambda record: self.bar.set_postfix({"now": progress.describe(record)}))
+        if not self.bar.disable:
+            if isinstance(executor, _InlineExecutor):
+                # A case run here blocks the loop below: its progress goes straight to the bar.
+                progress.report_to(lambda record: self.bar.set_postfix({"now": progress.describe(record)}))
+            else:  # workers write files that the loop below reads
+                self.progress_dir = Path(tempfile.mkdtemp(prefix="sdmtool-progress-"))
         while self.queue or self.futures:
             self._submit_more(executor)
             if not self.futures:
