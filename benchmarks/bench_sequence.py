@@ -9,8 +9,8 @@ scores it:
   anyway and the sequence read shares;
 - **the sequence read's own step** on those distances: each frame's 3 nearest locations vote for
   their places, and the votes of the last k frames are summed along the velocities 0.8 to 1.2
-  (`place_recognition._nearest_parts` then `_sequence_from_nearest`, as `RunReads` runs them;
-  k = 10 and 30);
+  (`place_recognition._nearest_parts`, `_sequence_votes`, `_sequence_read`, as the replay runs
+  them; k = 10 and 30);
 - **SeqSLAM**: the patch-normalised SAD matrix (test frames x learnt frames), then its causal
   search over ds = 10 and 30 frames (`seqslam_ranked`).
 
@@ -52,7 +52,12 @@ def measure(n: int) -> dict:
     """Milliseconds per test frame of each step on a route of `n` learnt and `n` test frames."""
     from sdmtool.dataset.preprocess import patch_normalise
     from sdmtool.experiments.baselines import sad_matrix, seqslam_ranked
-    from sdmtool.experiments.place_recognition import TOP_N, _nearest_parts, _sequence_from_nearest
+    from sdmtool.experiments.place_recognition import (
+        TOP_N,
+        _nearest_parts,
+        _sequence_read,
+        _sequence_votes,
+    )
     from sdmtool.experiments.sequence_read import DEFAULT_VELOCITIES
     from sdmtool.memory import SDM
 
@@ -72,8 +77,8 @@ def measure(n: int) -> dict:
                    lambda: sad_matrix(patch_normalise(test), patch_normalise(learnt))) / n}
     for k in (10, 30):
         figures[f"sequence_{k}_ms"] = 1e3 * _median_seconds(
-            lambda k=k: _sequence_from_nearest([_nearest_parts(distances, places, 1, 0)], places, n, k, n,
-                                               DEFAULT_VELOCITIES)) / n
+            lambda k=k: _sequence_read(_sequence_votes([_nearest_parts(distances, places, 1, 0)], places, n, n), k, n,
+                                       DEFAULT_VELOCITIES)) / n
         figures[f"seqslam_{k}_ms"] = 1e3 * _median_seconds(
             lambda k=k: seqslam_ranked(patched, min(TOP_N, n), ds=k)) / n
     return figures

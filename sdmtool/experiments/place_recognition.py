@@ -167,34 +167,40 @@ def _sdm_ranking_block(distances: np.ndarray, places: np.ndarray, first: np.ndar
     return ranked
 
 
+def _no_nearest() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """No frame's nearest locations: the seed every concatenation of them starts from."""
+    return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)
+
+
 def _nearest_parts(distances: np.ndarray, places: np.ndarray, copies: int,
                    first_row: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(row, written location, weight) of each frame's 3-per-copy nearest written locations, rows
     numbered from `first_row`: what the sequence read's votes are made of."""
     written = np.flatnonzero(places >= 0)
     k = DEFAULT_K_PER_COPY * int(copies)
-    parts = []
+    parts = [_no_nearest()]
     for block in _row_blocks(len(distances), len(written)):  # no (frames, written) copy at once
         rows, locs, weights = nearest_weighted(distances[block][:, written], k, True)
         parts.append((rows + block.start + first_row, locs, weights))
-    if not parts:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)
     return tuple(np.concatenate(a) for a in zip(*parts, strict=True))  # type: ignore[return-value]
 
 
-def _sequence_from_nearest(nearest: list[tuple[np.ndarray, np.ndarray, np.ndarray]], places: np.ndarray,
-                           n_frames: int, length: int, n_places: int,
-                           velocities: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """The memory's own sequence read of one test run, from its frames' nearest locations in frame
-    order (`_nearest_parts`): each frame's nearest locations (3 per copy, weighted by distance)
-    vote for the places they hold; the votes of the last `length` frames are summed along
-    `velocities` (experiments/sequence_read.py). (top places, score): the score is minus the
-    margin of the best place over the best one outside it (lower = more confident)."""
+def _sequence_votes(nearest: list[tuple[np.ndarray, np.ndarray, np.ndarray]], places: np.ndarray,
+                    n_frames: int, n_places: int) -> np.ndarray:
+    """(n_frames, n_places) votes of the memory's own sequence read, from its frames' nearest
+    locations in frame order (`_nearest_parts`): each frame's nearest locations (3 per copy,
+    weighted by distance) vote for the places they hold."""
     written = np.flatnonzero(places >= 0)
-    nearest = nearest or [(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))]
-    rows, locs, weights = (np.concatenate(a) for a in zip(*nearest, strict=True))
+    rows, locs, weights = (np.concatenate(a) for a in zip(_no_nearest(), *nearest, strict=True))
     codes = (np.arange(len(written) + 1, dtype=np.int64), places[written], np.ones(len(written)))
-    votes = place_votes(codes, rows, locs, weights, n_frames, n_places)
+    return place_votes(codes, rows, locs, weights, n_frames, n_places)
+
+
+def _sequence_read(votes: np.ndarray, length: int, n_places: int,
+                   velocities: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The sequence read over the last `length` frames' votes, summed along `velocities`
+    (experiments/sequence_read.py): (top places, score), the score minus the margin of the best
+    place over the best one outside it (lower = more confident)."""
     top, margin = sequence_top(votes, length, velocities=velocities, top=min(TOP_N, n_places))
     return top.astype(np.int64), -margin.astype(np.float64)
 
@@ -367,10 +373,12 @@ def place_recognition(case: Case, dataset: Dataset, learn: int, tests: list[int]
         answers = {"sdm": (read.joined("sdm").astype(np.int64), score, truth)}
         if read.closest_ranking:
             answers["sdm-closest"] = (read.joined("sdm-closest").astype(np.int64), score, truth)
-        for length in case.protocol.sequence:
-            answers[f"sequence-{length}"] = (*_sequence_from_nearest(read.parts.get("nearest", []), read.places, read.frames,
-                                                                       length, len(learnt),
-                                                                       sequence_velocities(*case.protocol.velocities)), truth)
+        if case.protocol.sequence:  # one set of votes serves every length
+            votes = _sequence_votes(read.parts.get("nearest", []), read.places, read.frames, len(learnt))
+            velocities = sequence_velocities(*case.protocol.velocities)
+            for length in case.protocol.sequence:
+                answers[f"sequence-{length}"] = (*_sequence_read(votes, length, len(learnt), velocities), truth)
+            del votes
         baselines = route_baselines(case.protocol.baselines, learnt, seq, stored[:, sel], items[:, sel], numbers,
                                     tuple(case.protocol.velocities))
         for method in case.protocol.baselines:
