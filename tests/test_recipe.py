@@ -45,14 +45,18 @@ def test_good_recipe_has_one_case_with_defaults(tmp_path):
     assert recipe.dataset_path(case) == (tmp_path / "../datasets/navigation").resolve()
 
 
-def test_sweep_is_a_grid_and_variants_multiply_it(tmp_path):
-    text = GOOD + """
+# Three modes x copies 1 and 5, and a first variant that keeps that grid.
+SWEEP = GOOD + """
 [sweep]
 "encoding.name" = ["nbc", "sum-code", "arithmetic"]
 memory.copies = [1, 5]
 [[variant]]
 name = "a"
-[[variant]]
+"""
+
+
+def test_sweep_is_a_grid_and_variants_multiply_it(tmp_path):
+    text = SWEEP + """[[variant]]
 name = "b"
 memory.radius = 12
 """
@@ -67,13 +71,7 @@ memory.radius = 12
 
 
 def test_a_variants_own_sweep_replaces_the_recipes_for_that_variant(tmp_path):
-    text = GOOD + """
-[sweep]
-"encoding.name" = ["nbc", "sum-code", "arithmetic"]
-memory.copies = [1, 5]
-[[variant]]
-name = "a"
-[[variant]]
+    text = SWEEP + """[[variant]]
 name = "long"
 sweep = { "encoding.name" = ["nbc", "arithmetic"] }
 """

@@ -162,7 +162,8 @@ def _replay(case: Case, dataset: Dataset) -> Footprint:
     rows_at_once = max(2 * SCAN_BATCH, 3 * queries, 2 * m.calibration_frames)
     parts.add("scan buffers", n * (8 * rows_at_once + _ACTIVATION_BYTES))
     # Navigation reads a chunk of frames at a time: each chunk's distances to every location
-    # (8 bytes each) and its float64 copy for the read. With a [truth], the scoring's (test frames x
+    # (8 bytes each) and the float64 copies its reads and distance statistics take of its rows
+    # (counted as one more chunk). With a [truth], the scoring's (test frames x
     # learnt frames) float64 matrices: the baselines' difference matrix and the sequence read's
     # votes, one at a time, each with a copy while it is ranked.
     matrix = 0
