@@ -271,7 +271,7 @@ def make_hall(seed: int, length: float) -> Hall:
     for wall, wall_len in enumerate((size_x, size_y, size_x, size_y)):
         for start, _ in _panels_along(rng, 0.0, wall_len):
             panels.append(WallPanel(wall, start, _texture(rng)))
-    boxes, centres, radii, rows = [], [], [], []
+    placed: list[tuple[Box, int]] = []  # every box with the row (or wall) it stands in
     a = _lane_start_x()
     for row in range(1, n_lanes):
         # Odd rows are open at the east end (the route turns left around them), even rows at the west.
@@ -279,16 +279,13 @@ def make_hall(seed: int, length: float) -> Hall:
         for p0, p1 in _panels_along(rng, x0, x1):
             half = ((p1 - p0) / 2, PARTITION_HALF_THICKNESS)
             height = float(rng.uniform(*PARTITION_HEIGHT))
-            boxes.append(Box(((p0 + p1) / 2, row * LANE_WIDTH), half, height, 0.0, _texture(rng)))
-            centres.append(((p0 + p1) / 2, row * LANE_WIDTH))
-            # camera._contact_shadow darkens the paper within 1.5 x (half diagonal + 0.15 m) of a box
-            radii.append(1.5 * (float(np.hypot(*half)) + 0.15))
-            rows.append(row)
-    for box, row in _landmarks(rng, n_lanes):
-        boxes.append(box)
-        centres.append(box.centre)
-        radii.append(1.5 * (float(np.hypot(*box.half)) + 0.15))
-        rows.append(row)
+            placed.append((Box(((p0 + p1) / 2, row * LANE_WIDTH), half, height, 0.0, _texture(rng)), row))
+    placed += _landmarks(rng, n_lanes)
+    boxes = [box for box, _ in placed]
+    centres = [box.centre for box in boxes]
+    # camera._contact_shadow darkens the paper within 1.5 x (half diagonal + 0.15 m) of a box
+    radii = [1.5 * (float(np.hypot(*box.half)) + 0.15) for box in boxes]
+    rows = [row for _, row in placed]
     room = Texture("blocks", np.array([[0.42, 0.42, 0.44], [0.55, 0.54, 0.50], [0.30, 0.31, 0.33],
                                        [0.75, 0.78, 0.80], [0.48, 0.45, 0.40]]),
                    scale=0.45, grid=rng.integers(0, 5, size=(6, 40)))
