@@ -285,22 +285,39 @@ class Shard:
         d = self.memory._scan(queries)
         m = d.shape[0]
         writes = self._arrays["writes"][: self.n]
-        n_active = (d <= radius).sum(axis=1).astype(np.int64)
-        held = [np.flatnonzero((row <= radius) & (writes > 0)) for row in d]
-        reply = self.sums([self.index_[rows] for rows in held])
-        reply.update(n_active=n_active, held_d=[d[j, held[j]] for j in range(m)],
-                     closest=self._closest(d))
+        if not writes.any():  # nothing here holds data: no rows, no nearest (-1)
+            n_active = (d <= radius).sum(axis=1).astype(np.int64)
+            reply = self.sums([np.empty(0, dtype=np.int64)] * m)
+            reply.update(n_active=n_active, held_d=[d[j, :0] for j in range(m)],
+                         closest=self._closest(d))
+            return reply
+        # The single-process activation kernel, one pass per query instead of numpy's several
+        # (a sixth of a block's time on one thread): within the radius, nearest first, or the
+        # nearest location holding data as the fallback, which is then this shard's closest.
+        threads = m > 1 and kernels.use_threads(self._arrays["addresses"][: self.n].size * m)
+        activate = kernels.activate_many_parallel if threads else kernels.activate_many
+        held, starts, n_held, n_active, fallback = activate(
+            d, np.full(m, radius, dtype=np.float64), self.n, writes)
+        first = held[starts]
+        local = [held[starts[j]: starts[j] + (0 if fallback[j] else n_held[j])] for j in range(m)]
+        reply = self._sums_local(local)
+        data = self._arrays["data"]
+        reply.update(n_active=n_active, held_d=[d[j, rows] for j, rows in enumerate(local)],
+                     closest=(self.index_[first], d[np.arange(m), first], data[first]))
         return reply
 
     def sums(self, rows_per_query: list[np.ndarray]) -> dict:
         """Partial read-outs of given global rows, per query: bits the count of ones per bit,
         counters the column sums, uint8 numbers the integer column sums, float64 numbers the
         rows themselves (in the order given)."""
+        return self._sums_local([self._local(rows) if rows.size else rows.astype(np.int64)
+                                 for rows in rows_per_query])
+
+    def _sums_local(self, local: list[np.ndarray]) -> dict:
+        """:meth:`sums` of rows given by their place in this shard."""
         m = self.memory
         data = self._arrays["data"]
         width = int(m.item_width)
-        local = [self._local(rows) if rows.size else rows.astype(np.int64)
-                 for rows in rows_per_query]
         reply: dict = {"held": [self.index_[rows] for rows in local]}
         if m.storage == "numbers" and m.number_dtype_ == np.float64:
             reply["rows"] = [data[rows].astype(np.float64) for rows in local]
