@@ -261,7 +261,7 @@ def info(paths: tuple[str, ...], typestore: str | None, scan: bool) -> None:
 @click.option("--joints", default=None, help="Joint names (1 to 32), comma-separated, in the order to store (default: every joint, in message order).")
 @click.option("--pose-topic", default=None, help="PoseStamped or Odometry topic; 'none' to skip it (manipulation: joints only; a folder of frames: its CSV's pose columns).")
 @click.option("--motion-topic", default=None, help="Twist, TwistStamped or Odometry topic ('none' to skip).")
-@click.option("--size", default="80x64", show_default=True, help="Navigation frame size WIDTHxHEIGHT.")
+@click.option("--size", default=None, help="Navigation frame size WIDTHxHEIGHT (default: the largest within 80x64 that keeps the first run's aspect, never enlarged).")
 @click.option("--no-equalise", is_flag=True, help="Skip histogram equalisation of navigation frames.")
 @click.option("--rate", type=float, default=None, help="Resample to this rate in Hz (nearest frame per tick).")
 @click.option("--tolerance", type=float, default=0.1, show_default=True, help="Pairing tolerance in seconds.")
@@ -281,7 +281,7 @@ def ingest(paths, kind, out, labels, image_topic, joint_topic, joints, pose_topi
     from sdmtool.errors import UsageError
 
     try:
-        width_height = parse_size(size)
+        width_height = None if size is None else parse_size(size)
     except ValueError as err:
         raise UsageError(f"--size: {err}") from None
     ds = ingest_recordings(

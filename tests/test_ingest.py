@@ -22,9 +22,11 @@ from sdmtool.cli import main
 from sdmtool.dataset import ingest, load_dataset
 
 
-def expected_frame(i: int, size=(80, 64), equalise=True) -> np.ndarray:
+def expected_frame(i: int, size=None, equalise=True) -> np.ndarray:
+    # size None: ingest's default, which keeps the fixture's 32x24 frames as they are (they fit
+    # within 80x64 and are never enlarged)
     grey = cv2.cvtColor(pattern_frame(i), cv2.COLOR_RGB2GRAY)
-    small = cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+    small = grey if size is None else cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
     return cv2.equalizeHist(small) if equalise else small
 
 

@@ -53,9 +53,10 @@ def write_frames(folder: Path, names, *, height: int = 24, width: int = 32) -> d
     return written
 
 
-def expected(img: np.ndarray, size=(80, 64), equalise=True) -> np.ndarray:
+def expected(img: np.ndarray, size=None, equalise=True) -> np.ndarray:
+    # size None: ingest's default, which keeps these small frames as they are (within 80x64)
     grey = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    small = cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+    small = grey if size is None else cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
     return cv2.equalizeHist(small) if equalise else small
 
 
@@ -229,8 +230,8 @@ def test_benchmark_with_npy_rows(tmp_path):
     assert ds.manifest["sources"][-1]["path"] == str(bench / "gt.npy")
     assert (f"{bench}: benchmark: reference ref/ ({REF} frames), query queries/ ({QUERY} frames), truth gt.npy "
             "(npy rows: 3 of 4 queries with a true place, up to 3 each)") in result.stderr
-    # the query frames keep their own size in the report: 64x48 (4:3) -> 80x64 (5:4)
-    assert f"{bench / 'queries'}: frames 64x48 (4:3) -> 80x64 (5:4): aspect changed" in result.stderr
+    # the query frames keep their own size in the report, and go to the reference's 32x24
+    assert f"{bench / 'queries'}: frames 64x48 (4:3) -> 32x24 (4:3): aspect kept" in result.stderr
 
 
 def test_benchmark_with_a_boolean_matrix(tmp_path):
@@ -393,7 +394,10 @@ def test_shipped_navigation_recording_keeps_its_pose_aligned(tmp_path):
 @pytest.mark.parametrize(
     ("extra", "line", "facts"),
     [
-        ([], "frames 32x24 (4:3) -> 80x64 (5:4): aspect changed; histogram equalised (cv2.equalizeHist per frame)",
+        # the default keeps the camera's aspect and never enlarges: 32x24 fits within 80x64 as it is
+        ([], "frames 32x24 (4:3) -> 32x24 (4:3): aspect kept; histogram equalised (cv2.equalizeHist per frame)",
+         {"from": [32, 24], "from_aspect": "4:3", "to": [32, 24], "to_aspect": "4:3", "aspect": "kept", "equalised": True}),
+        (["--size", "80x64"], "frames 32x24 (4:3) -> 80x64 (5:4): aspect changed; histogram equalised (cv2.equalizeHist per frame)",
          {"from": [32, 24], "from_aspect": "4:3", "to": [80, 64], "to_aspect": "5:4", "aspect": "changed", "equalised": True}),
         (["--size", "64x48", "--no-equalise"], "frames 32x24 (4:3) -> 64x48 (4:3): aspect kept; not histogram equalised (--no-equalise)",
          {"from": [32, 24], "from_aspect": "4:3", "to": [64, 48], "to_aspect": "4:3", "aspect": "kept", "equalised": False}),
@@ -414,7 +418,7 @@ def test_frames_report_says_size_aspect_and_equalisation(tmp_path, extra, line, 
 def test_frames_report_of_a_folder_and_without_worker_threads(tmp_path):
     write_frames(tmp_path / "run", ["1.png", "2.png"], height=32, width=64)
     lines = []
-    ingest([tmp_path / "run"], kind="navigation", notify=lines.append)
+    ingest([tmp_path / "run"], kind="navigation", notify=lines.append, size=(80, 64))
     assert f"{tmp_path / 'run'}: frames 64x32 (2:1) -> 80x64 (5:4): aspect changed; histogram equalised (cv2.equalizeHist per frame)" in lines
     # a recording read frame by frame (no worker pool) reports its size too
     from sdmtool.dataset.ingest import IngestOptions, _Notes, ingest_recording
@@ -424,6 +428,28 @@ def test_frames_report_of_a_folder_and_without_worker_threads(tmp_path):
     _seq, entry = ingest_recording(path, "bag", 0, IngestOptions(kind="navigation"), notes)
     assert entry["frame_preprocessing"]["from"] == [32, 24]
     assert f"{path}: frames 32x24 (4:3) -> 80x64 (5:4): aspect changed; histogram equalised (cv2.equalizeHist per frame)" in notes.lines
+
+
+def test_the_default_size_keeps_the_first_runs_aspect_within_80x64_and_never_enlarges(tmp_path):
+    from sdmtool.dataset.preprocess import Preprocessing
+
+    box = Preprocessing(fit=True)
+    assert box.size_for(240, 192) == (80, 64)  # the paper's camera: the paper's size
+    assert box.size_for(640, 480) == (80, 60) and box.size_for(160, 120) == (80, 60)
+    assert box.size_for(1241, 376) == (80, 24) and box.size_for(96, 48) == (80, 40)
+    assert box.size_for(64, 32) == (64, 32) and box.size_for(60, 200) == (19, 64)
+    assert Preprocessing(80, 64).size_for(640, 480) == (80, 64)  # a given size is the size
+    # ingest: the first run fixes the size; a later run of another camera is stretched to it, said
+    write_frames(tmp_path / "wide", ["1.png", "2.png"], height=61, width=97)
+    write_frames(tmp_path / "square", ["1.png", "2.png"], height=50, width=50)
+    lines = []
+    ds = ingest([tmp_path / "wide", tmp_path / "square"], kind="navigation", notify=lines.append)
+    assert [s.fields["image"].shape for s in ds.sequences] == [(2, 50, 80), (2, 50, 80)]
+    assert f"{tmp_path / 'wide'}: frames 97x61 (97:61) -> 80x50 (8:5): aspect kept to the nearest pixel; histogram equalised (cv2.equalizeHist per frame)" in lines
+    assert f"{tmp_path / 'square'}: frames 50x50 (1:1) -> 80x50 (8:5): aspect changed; histogram equalised (cv2.equalizeHist per frame)" in lines
+    pre = ds.manifest["preprocessing"]
+    assert (pre["width"], pre["height"]) == (80, 50) and "within 80x64" in pre["size_rule"]
+    assert "size_rule" not in ingest([tmp_path / "wide"], kind="navigation", size=(80, 64)).manifest["preprocessing"]
 
 
 def test_a_manipulation_ingest_has_no_frames_report(tmp_path):

@@ -34,7 +34,7 @@ def _faster(out: Path) -> list[Path]:
 
 
 def _wide(out: Path) -> list[Path]:
-    # A 2:1 camera (96 x 48): ingest's 80 x 64 changes the aspect and says so.
+    # A 2:1 camera (96 x 48): ingest keeps its aspect (80 x 40) and says so.
     return write_pair(make_pair(3, "same"), out, Camera(width=96, height=48))[:2]
 
 
@@ -47,20 +47,25 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("kind", list(CASES))
-def test_recipe_new_then_run_localises_with_no_misleading_warning(tmp_path, kind):
+def _recipe_new_then_run(tmp_path: Path, kind: str, recordings: list[Path]) -> tuple[str, str, list[dict]]:
+    """Ingest, `recipe new`, `run` with no edits and no warning: (recipe text, recipe new's output,
+    the six case records)."""
     cli = CliRunner()
-    recordings = CASES[kind](tmp_path / "rec")
     ingest([str(p) for p in recordings], kind="navigation", out=tmp_path / kind, image_topic="/camera/image_raw/compressed")
     recipe = tmp_path / f"{kind}.toml"
     made = cli.invoke(main, ["recipe", "new", "--dataset", str(tmp_path / kind), "--out", str(recipe)])
     assert made.exit_code == 0, made.output
-    text = recipe.read_text()
     run = cli.invoke(main, ["run", str(recipe), "--out", str(tmp_path / "results"), "-q", "-j", "1"])
     assert run.exit_code == 0, run.output
     assert "warning:" not in run.output, run.output
     records = [json.loads(p.read_text()) for p in sorted((tmp_path / "results" / kind).glob("*.json"))]
     assert len(records) == 6  # three modes, 1 and 5 copies
+    return recipe.read_text(), made.output, records
+
+
+@pytest.mark.parametrize("kind", list(CASES))
+def test_recipe_new_then_run_localises_with_no_misleading_warning(tmp_path, kind):
+    text, made_output, records = _recipe_new_then_run(tmp_path, kind, CASES[kind](tmp_path / "rec"))
     for record in records:
         methods = record["metrics"]["localisation"]["methods"]
         recall = {name: m["recall@1"] for name, m in methods.items()}
@@ -75,10 +80,11 @@ def test_recipe_new_then_run_localises_with_no_misleading_warning(tmp_path, kind
     else:
         assert "patch_normalise = 0" in text
     if kind == "three":  # a run of another route: said, and its frames have no true place
-        assert "every run but the learning run is a test run (2 here)" in made.output
+        assert "every run but the learning run is a test run (2 here)" in made_output
         assert all(r["metrics"]["localisation"]["methods"]["sdm"]["n_with_truth"] == 55 for r in records)
-    if kind == "wide":
-        assert "ingest again with --size 80x40" in text
+    if kind == "wide":  # ingest kept the 2:1 camera's aspect by itself: nothing to advise
+        assert "# Grey frames of 80 x 40 pixels" in text and "aspect kept." in text
+        assert "ingest again with --size" not in text
     # The sequence methods follow the test run's measured speed: 1.3x (other) and 1.5x (fast) the learnt.
     velocities = {"other": [0.8, 1.5], "fast": [0.8, 1.7]}.get(kind, [0.8, 1.2])
     assert all(r["case"]["protocol"]["velocities"] == velocities for r in records), (kind, [r["case"]["protocol"].get("velocities") for r in records])
@@ -91,3 +97,4 @@ def test_the_speed_range_covers_every_test_runs_measured_speed():
     assert sequence_velocity_range([1.36, 0.55]) == (0.4, 1.6)  # outward to 0.1 on both sides
     assert sequence_velocity_range([0.05]) == (0.1, 1.2) and sequence_velocity_range([1.06]) == (0.8, 1.3)
     assert sequence_velocity_range([1.0002]) == (0.8, 1.2)  # jitter in the poses is no other speed
+

@@ -42,7 +42,7 @@ def decode_frames(files: list[Path], params: Preprocessing, workers: Executor | 
     """The preprocessed frames (n, height, width) uint8 and the files' own size (width, height);
     all files must have the first one's size. Decoding runs in `workers` when given (OpenCV drops
     the GIL, so several files decode at once)."""
-    frames = np.empty((len(files), params.height, params.width), np.uint8)
+    frames: list[np.ndarray] = []  # one array once the first frame gives the size (a box fits each camera)
     first: list[tuple[int, int]] = []
     queued: deque[tuple[int, Future]] = deque()
 
@@ -52,12 +52,13 @@ def decode_frames(files: list[Path], params: Preprocessing, workers: Executor | 
                 raise error
             if not first:
                 first.append(shape[:2])
+                frames.append(np.empty((len(files),) + frame.shape, np.uint8))
             elif shape[:2] != first[0]:
                 (h0, w0), (h, w) = first[0], shape[:2]
                 raise RecordingError(
                     f"{files[k]}: image size {w}x{h} differs from {w0}x{h0} of {files[0].name}; expected one size per folder"
                 )
-            frames[k] = frame
+            frames[0][k] = frame
 
     try:
         for start in range(0, len(files), BATCH):
@@ -75,7 +76,7 @@ def decode_frames(files: list[Path], params: Preprocessing, workers: Executor | 
             task.cancel()
         raise
     h0, w0 = first[0]
-    return frames, (w0, h0)
+    return frames[0], (w0, h0)
 
 
 def _result(item: tuple[int, Future]) -> tuple[int, list]:

@@ -711,7 +711,7 @@ def ingest(
     joints: Seq[str] | None = None,
     pose_topic: str | None = None,
     motion_topic: str | None = None,
-    size: tuple[int, int] = (80, 64),
+    size: tuple[int, int] | None = None,
     equalise: bool = True,
     rate_hz: float | None = None,
     typestore: str | None = None,
@@ -738,7 +738,7 @@ def ingest(
         clear_stale(Path(out))  # what an ingest killed outright (kill -9) left beside it
     opts = IngestOptions(
         kind=kind, image_topic=image_topic, joint_topic=joint_topic, joints=tuple(joints) if joints else None,
-        pose_topic=pose_topic, motion_topic=motion_topic, preprocessing=Preprocessing(*size, equalise),
+        pose_topic=pose_topic, motion_topic=motion_topic, preprocessing=Preprocessing(*size, equalise) if size else Preprocessing(equalise=equalise, fit=True),
         rate_hz=rate_hz, typestore=typestore, tolerance_s=tolerance_s, progress=progress,
     )
     notes = _Notes(notify or (lambda _text: None))
@@ -768,6 +768,9 @@ def ingest(
                     entry["role"] = run.role
                 sequences.append(seq)
                 entries.append(entry)
+                if kind == "navigation" and seq_id == 0:
+                    # the first run's camera fixes the frame size of every run (one memory width)
+                    opts = replace(opts, preprocessing=opts.preprocessing.for_frames(*entry["frame_preprocessing"]["from"]))
                 if kind == "manipulation" and seq_id == 0:
                     # the first recording fixes the joints (names, order) and whether items carry a pose
                     first_pose = entry["topics"].get("pose", {}).get("name", "")

@@ -12,23 +12,50 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
+DEFAULT_BOX = (80, 64)  # the paper's frame size: the default frames fit inside it
+
 
 @dataclass(frozen=True)
 class Preprocessing:
-    """Parameters of the frame pipeline; recorded verbatim in the manifest."""
+    """Parameters of the frame pipeline; recorded in the manifest.
 
-    width: int = 80
-    height: int = 64
+    ``fit``: (width, height) are a box, not the size: a camera's frames are scaled to the largest
+    size inside it that keeps their aspect, never enlarged (ingest's default; an explicit
+    ``--size`` is the size itself). :meth:`for_frames` fixes the size for a camera, keeping the
+    box that chose it (``box``) for the manifest."""
+
+    width: int = DEFAULT_BOX[0]
+    height: int = DEFAULT_BOX[1]
     equalise: bool = True
+    fit: bool = False
+    box: tuple[int, int] | None = None
+
+    def size_for(self, width: int, height: int) -> tuple[int, int]:
+        """The stored (width, height) of frames of this size."""
+        if not self.fit:
+            return self.width, self.height
+        scale = min(self.width / width, self.height / height, 1.0)
+        return max(1, round(width * scale)), max(1, round(height * scale))
+
+    def for_frames(self, width: int, height: int) -> Preprocessing:
+        """The fixed-size pipeline for frames of this size (itself when the size is given)."""
+        if not self.fit:
+            return self
+        w, h = self.size_for(width, height)
+        return replace(self, width=w, height=h, fit=False, box=(self.width, self.height))
 
     def describe(self) -> dict:
+        facts = {"width": self.width, "height": self.height, "equalise": self.equalise}
+        if self.box is not None:
+            facts["size_rule"] = (f"the largest size within {self.box[0]}x{self.box[1]} that keeps the first "
+                                  "run's aspect, never enlarged (ingest's default)")
         return {
-            **asdict(self),
+            **facts,
             "grey": "OpenCV cvtColor / IMREAD_GRAYSCALE (ITU-R BT.601 weights); 16-bit / 257; 32FC1 [0, 1] * 255",
             "interpolation": "cv2.INTER_AREA",
             "equalisation": "cv2.equalizeHist per frame" if self.equalise else "none",
@@ -69,7 +96,7 @@ def resize_frames(grey: np.ndarray, width: int, height: int) -> np.ndarray:
 
 def preprocess_frames(grey: np.ndarray, params: Preprocessing) -> np.ndarray:
     """(n, H, W) grey uint8 frames -> (n, height, width) uint8, resized by area and optionally equalised."""
-    small = resize_frames(grey, params.width, params.height)
+    small = resize_frames(grey, *params.size_for(grey.shape[2], grey.shape[1]))
     return equalise_frames(small) if params.equalise else small
 
 
