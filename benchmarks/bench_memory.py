@@ -16,9 +16,10 @@ navigation vectors), with the radius set for about 1 % activation:
   address bytes, timed in the same interleaved rounds (the "bound" column).
 - the chip's own ceiling: tight xor + popcount loops over data in L1 on every thread at once
   (bytes compared per second per core, the fastest of LLVM's own vector popcount, the avx2
-  path's byte counts and its carry-save adders, one row against one query and against four as
-  the batched kernels do); each batched figure is shown as a share of it, each single scan as a
-  share of the read bound.
+  path's byte counts and its carry-save adders, one row against one query, one against four
+  and four against four as the batched kernels do); each batched figure is shown as a share of
+  it (above 100 % the ceiling would be no ceiling, and the targets say so), each single scan as
+  a share of the read bound.
 Single queries and batches of 64 (per-query time). ``--quick`` (``python -m benchmarks --quick
 memory``) leaves out the largest size (N = 100,000, D = 82,024), the cold start with numba's
 cache empty, faiss batches with its default batch size and numpy's batch at N = 100,000, and
@@ -49,6 +50,7 @@ from sdmtool.memory.kernels.intrinsics import (
     nibble_hamming4,
     popcount64,
 )
+from sdmtool.memory.kernels.vector import _rows4_hamming4
 
 SIZES_N = (10_000, 100_000)
 SIZES_D = (41_064, 82_024)
@@ -185,6 +187,21 @@ def _llvm_xor_popcount4(rows, queries, times):
     return total
 
 
+@njit(cache=True)
+def _rows4_xor_popcount4(rows, queries, times):
+    # Four rows against four queries, the vector path's batched tile (vector._rows4_hamming4
+    # itself): each loaded vector serves four xor + popcount. Without it the batched scans ran
+    # above the "ceiling" (137 % on a Zen 5), which was no ceiling.
+    total = 0
+    n = rows.shape[0]
+    for t in range(times):
+        d = _rows4_hamming4(rows[t % n], rows[(t + 1) % n], rows[(t + 2) % n], rows[(t + 3) % n],
+                            queries[0], queries[1], queries[2], queries[3])
+        for v in d:
+            total += v
+    return total
+
+
 def _four_query_loop(hamming4):
     """A tight loop of ``hamming4(row, q0, q1, q2, q3)`` (an avx2 path intrinsic) over the rows."""
     @njit
@@ -214,6 +231,7 @@ def _on_every_thread(loop):
 _CEILING_LOOPS = {"llvm": (_on_every_thread(_llvm_xor_popcount), 1),
                   "nibble": (_on_every_thread(_nibble_xor_popcount), 1),
                   "llvm 1x4": (_on_every_thread(_llvm_xor_popcount4), 4),
+                  "llvm 4x4": (_on_every_thread(_rows4_xor_popcount4), 16),
                   "nibble 1x4": (_on_every_thread(_four_query_loop(nibble_hamming4)), 4),
                   "harley-seal 1x4": (_on_every_thread(_four_query_loop(harley_seal_hamming4)), 4)}
 
@@ -221,21 +239,22 @@ _CEILING_LOOPS = {"llvm": (_on_every_thread(_llvm_xor_popcount), 1),
 def xor_popcount_ceiling(repeats: int = 7) -> dict[str, float]:
     """Bytes compared per second per core by tight xor + popcount loops over data in L1
     (6 rows of 512 words and the queries: 40 KB a thread), run on every thread at once: one row
-    against one query with each popcount, and one row against four queries (the batched
-    kernels' shape) with each; best of ``repeats``. A byte compared is one row byte against
-    one query, as in the batched figures."""
+    against one query with each popcount, one row against four queries (the avx2 path's
+    batched shape) with each, and four rows against four queries (the vector path's batched
+    tile); best of ``repeats``. A byte compared is one row byte against one query, as in the
+    batched figures; each entry's second number is the row-query pairs one step compares."""
     rng = np.random.default_rng(7)
     threads = numba.get_num_threads()
     rows = rng.integers(0, 2**63, (threads, 6, 512), dtype=np.uint64)
     queries = rng.integers(0, 2**63, (threads, 4, 512), dtype=np.uint64)
     times = 20_000
     out = {}
-    for name, (loop, n_queries) in _CEILING_LOOPS.items():
-        q = np.ascontiguousarray(queries[:, 0]) if n_queries == 1 else queries
+    for name, (loop, pairs) in _CEILING_LOOPS.items():
+        q = np.ascontiguousarray(queries[:, 0]) if pairs == 1 else queries
         loop(rows, q, 10)
         best = min(_timed(lambda loop=loop, q=q: loop(rows, q, times))
                    for _ in range(repeats))
-        out[name] = times * rows.shape[2] * 8 * n_queries / best  # each thread did this much
+        out[name] = times * rows.shape[2] * 8 * pairs / best  # each thread did this much
     return out
 
 
@@ -451,7 +470,8 @@ def run(results: dict) -> None:
           f"core busy, GB/s per core: "
           + ", ".join(f"{v / 1e9:.1f} ({k})" for k, v in ceiling.items())
           + " (llvm: LLVM's popcount, nibble: the avx2 path's byte counts, harley-seal: its "
-            "carry-save adders; 1x4: one row against four queries)")
+            "carry-save adders; 1x4: one row against four queries, 4x4: four rows against four, "
+            "the vector path's tile)")
     print(f"first-use measurement of the kernel paths: {first_use:.2f} s with numba's cache "
           f"warm ({first_use_warming:.2f} s the first time, compiling or loading every "
           f"candidate); cold start (import + "
@@ -531,6 +551,8 @@ def targets(figures: dict, path: str = "auto") -> dict:
                                              ours(f, "scan_single")))
     batch_vs_faiss = worst(lambda f: _ratio(f["faiss_knn_batch_tuned"], ours(f, "read_batch")))
     ceiling_share = worst(lambda f: f[f"ceiling_share_scan_batch_{path}"])
+    ceiling_top = max(v for f in sizes.values() for k, v in f.items()  # every path's, not only auto's
+                      if k.startswith("ceiling_share_scan_batch_"))
     vpopcnt = "avx512vpopcntdq" in kernels.FEATURES
     rate_goal = 300 if vpopcnt else 100
     out = {
@@ -540,6 +562,10 @@ def targets(figures: dict, path: str = "auto") -> dict:
                                                             single_vs_faiss >= 1.5),
         "batched scans, share of the xor + popcount ceiling": (ceiling_share, ">= 0.6",
                                                               ceiling_share >= 0.6),
+        # Above 1 the ceiling would be no ceiling (a loop faster than the best one measured on
+        # L1-resident data): said as missed, never as met.
+        "highest share of the ceiling, any path's batched scans (above 1: no ceiling)": (
+            ceiling_top, "<= 1.0", ceiling_top <= 1.0),
         "cold start with the caches warm, ms (median of 5)": (
             figures["cold_start_ms"], "< 1000", figures["cold_start_ms"] < 1000),
         "first-use measurement of the kernel paths, s": (

@@ -46,6 +46,10 @@ def test_targets_take_the_worst_size_and_say_met_or_missed():
     assert by_start["single scans vs faiss's best single"] == (1.2, ">= 1.5", False)
     assert by_start["batched whole reads vs faiss knn"] == (2.5, ">= 2.5", True)
     assert by_start["batched scans"] == (0.5, ">= 0.6", False)
+    assert found["highest share of the ceiling, any path's batched scans (above 1: no ceiling)"] == (0.9, "<= 1.0", True)
+    # a path faster than the ceiling: the ceiling is no ceiling, and the target says missed
+    figures["sizes"]["N10000_D41064"]["ceiling_share_scan_batch_vector"] = 1.37
+    assert bench_memory.targets(figures)["highest share of the ceiling, any path's batched scans (above 1: no ceiling)"] == (1.37, "<= 1.0", False)
     assert by_start["cold start with the caches warm"][2] is True
     assert by_start["first-use measurement of the kernel paths"][2] is False
     rate = found["N100000_D41064 whole reads per second, batch of 64"]
