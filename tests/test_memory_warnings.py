@@ -416,3 +416,29 @@ def test_a_real_stalled_loop_records_its_reason(tmp_path, data_dir):
     [loop] = stall.metrics["runs"]
     assert not loop["finished"] and loop["stop"].startswith("stuck at index ")
     assert f"(noisy: {loop['stop']})" in run.output
+
+
+def localised(read: float | None, sad: float, code: float | None = None, n: int = 2_307) -> dict:
+    """Replay metrics with ground truth: the read's, SAD's and (optionally) code-nn's recall@1 on n frames."""
+    methods = {"sad": {"recall@1": sad, "n_with_truth": n}}
+    if read is not None:
+        methods["sdm"] = {"recall@1": read, "n_with_truth": n}
+    if code is not None:
+        methods["code-nn"] = {"recall@1": code, "n_with_truth": n}
+    return replay() | {"predict": "closest", "localisation": {"methods": methods, "tolerance_frames": 0}}
+
+
+def test_a_read_worse_than_nearest_neighbour_on_the_raw_frames_is_flagged():
+    # Measured (issue 36, not a test: too long): a 3,000-view hall replayed at 16 x 12 pixels, bitwise
+    # mode, 2,307 test frames: the read 0.006, its code's own nearest neighbour 0.008, SAD 0.044.
+    found = memory_warnings(localised(0.006, 0.044, code=0.008))
+    assert found == ["the memory's read localises worse than nearest neighbour on the raw frames (SAD): recall@1 0.006 "
+                     "against SAD's 0.044 (ground truth, 2307 frames, the 95 % intervals apart); the code's own nearest "
+                     "neighbour (code-nn, no memory) reaches 0.008: the encoding loses what the frames hold, not the memory"]
+    # The code holds it, the memory does not: said without blaming the encoding.
+    assert memory_warnings(localised(0.006, 0.044, code=0.050)) == [found[0].split("; the code")[0]]
+    # Within chance of SAD (the 40 x 30 figures of the same route: 0.049 against 0.060), better, few frames, no truth: nothing.
+    assert memory_warnings(localised(0.049, 0.060)) == []
+    assert memory_warnings(localised(0.20, 0.19)) == []
+    assert memory_warnings(localised(0.0, 0.10, n=20)) == []
+    assert memory_warnings(localised(None, 0.5)) == [] == memory_warnings(replay())

@@ -26,6 +26,12 @@ About the answer itself, from what each test run or drive records of its predict
 - unlearnt: any read decoded an index the learning run does not have (below 0, or at least its
   number of frames; a blended bitwise read can decode 503 from a route of 500).
 
+With ground truth, whatever the read-out: the read localises worse than nearest neighbour on the
+raw frames (`sad`, scored on the same frames), beyond chance (the 95 % Wilson intervals of the
+two recall@1 figures apart), and, where the code's own nearest neighbour (`code-nn`, no memory)
+is as far below, that the encoding lost it (bitwise codes of very small frames do: measured
+0.006 against SAD's 0.044 on a 3,000-view route at 16 x 12 pixels).
+
 And a closed loop (a manipulation test run or start position, a drive) stopped before the end of
 its trajectory.
 
@@ -36,6 +42,8 @@ in `metrics["notes"]`; `case_notes` gives both, for the report.
 from __future__ import annotations
 
 from typing import Any
+
+from sdmtool.experiments.metrics import wilson_interval
 
 FALLBACK_LIMIT = 0.20
 ACTIVATION_LIMIT = 0.50
@@ -69,6 +77,7 @@ def memory_warnings(metrics: dict[str, Any]) -> list[str]:
         return []
     found = _radius(metrics, reads, activation) if metrics.get("predict", "read") != "closest" else []
     found += _answers(metrics, runs, reads)
+    found += _below_raw_frames(metrics)
     found += _stalled(metrics, domain, runs)
     return found
 
@@ -117,6 +126,31 @@ def _measured_advice(metrics: dict[str, Any]) -> list[str]:
     return [f"the closest location alone localises better on this run: recall@1 {closest:.2f} against the read's {read:.2f} "
             f"(ground truth, within {localisation.get('tolerance_frames', 0)} frames); protocol.predict = \"read\" -> "
             f"\"closest\" reads it, and the radius then no longer reaches the answer"]
+
+
+def _interval(method: dict) -> tuple[float, float] | None:
+    n = method.get("n_with_truth")
+    if not n or method.get("recall@1") is None:
+        return None
+    return wilson_interval(round(method["recall@1"] * n), n)
+
+
+def _below_raw_frames(metrics: dict[str, Any]) -> list[str]:
+    """The read below SAD nearest neighbour on the raw frames, beyond chance; and whether the code
+    itself (code-nn) is as far below, which puts the loss in the encoding."""
+    methods = (metrics.get("localisation") or {}).get("methods", {})
+    read, sad = methods.get("sdm", {}), methods.get("sad", {})
+    read_ci, sad_ci = _interval(read), _interval(sad)
+    if read_ci is None or sad_ci is None or read_ci[1] >= sad_ci[0]:
+        return []
+    said = (f"the memory's read localises worse than nearest neighbour on the raw frames (SAD): recall@1 {read['recall@1']:.3f} "
+            f"against SAD's {sad['recall@1']:.3f} (ground truth, {sad['n_with_truth']} frames, the 95 % intervals apart)")
+    code = methods.get("code-nn", {})
+    code_ci = _interval(code)
+    if code_ci is not None and code_ci[1] < sad_ci[0]:
+        said += (f"; the code's own nearest neighbour (code-nn, no memory) reaches {code['recall@1']:.3f}: the encoding loses "
+                 "what the frames hold, not the memory")
+    return [said]
 
 
 def _answers(metrics: dict[str, Any], runs: list[dict], reads: int) -> list[str]:
