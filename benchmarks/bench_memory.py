@@ -483,7 +483,7 @@ def run(results: dict) -> None:
               f"{'path':>7} {'scan':>6} {'scan b':>6} {'read':>6} {'read b':>6} {'bound':>6} "
               f"{'bw%':>4} {'ceil%':>5} | {'cnt wr':>6} {'cnt rd':>6} {'cnt sum':>7}")
     print("times in ms per query (b = batch of 64, per query); bw% = read bound / single scan; "
-          "ceil% = batched scan's bytes per second per core / the ceiling")
+          "ceil% = batched scan's bytes per second per core / the ceiling measured above")
     print(header)
     for n, width in QUICK_SIZES if quick else SIZES:
         f = bench_size(n, width, bandwidth, quick)
@@ -518,6 +518,24 @@ def run(results: dict) -> None:
           + ", ".join(f"{k} {f['bandwidth_gb_s']:.1f} GB/s" for k, f in figures["sizes"].items()))
     print("every path gives the same distances: "
           + ("yes" if all(f["paths_agree"] for f in figures["sizes"].values()) else "NO"))
+    # The ceiling again, now that the machine has warmed to the work: each loop's best of the two
+    # measurements is the ceiling the targets use (on a shared machine a ceiling taken once, under
+    # load, read below the scans it bounds: 108 % once on the Zen 5).
+    again = xor_popcount_ceiling()
+    ceiling = {k: max(v, again[k]) for k, v in ceiling.items()}
+    best_ceiling = max(ceiling.values())
+    figures["ceiling_gb_s_per_core"] = {k: v / 1e9 for k, v in ceiling.items()}
+    figures["ceiling_gb_s_per_core_at_the_end"] = {k: v / 1e9 for k, v in again.items()}
+    for (n, width), f in zip(QUICK_SIZES if quick else SIZES, figures["sizes"].values(), strict=True):
+        for path in TIMED_PATHS:
+            f[f"ceiling_share_scan_batch_{path}"] = batch_share_of_ceiling(
+                f, f"ours_scan_batch_{path}", width, n, best_ceiling)
+    print("the ceiling again at the end, GB/s per core: "
+          + ", ".join(f"{v / 1e9:.1f} ({k})" for k, v in again.items())
+          + f"; the targets' ceiling is each loop's best of the two, {best_ceiling / 1e9:.1f}; batched "
+            "scans' shares of it, lowest to highest over paths and sizes: "
+          + f"{100 * min(v for f in figures['sizes'].values() for k, v in f.items() if k.startswith('ceiling_share_scan_batch_')):.0f} to "
+          + f"{100 * max(v for f in figures['sizes'].values() for k, v in f.items() if k.startswith('ceiling_share_scan_batch_')):.0f} %")
     figures["l1"] = bench_l1()
     l1 = figures["l1"]
     print(f"L1 scan uint8 x {L1_WIDTH}, N = 10,000 (ms per query): numpy "
