@@ -47,7 +47,7 @@ CASES = {
 }
 
 
-def _recipe_new_then_run(tmp_path: Path, kind: str, recordings: list[Path]) -> tuple[str, str, list[dict]]:
+def recipe_new_then_run(tmp_path: Path, kind: str, recordings: list[Path]) -> tuple[str, str, list[dict]]:
     """Ingest, `recipe new`, `run` with no edits and no warning: (recipe text, recipe new's output,
     the six case records)."""
     cli = CliRunner()
@@ -65,7 +65,7 @@ def _recipe_new_then_run(tmp_path: Path, kind: str, recordings: list[Path]) -> t
 
 @pytest.mark.parametrize("kind", list(CASES))
 def test_recipe_new_then_run_localises_with_no_misleading_warning(tmp_path, kind):
-    text, made_output, records = _recipe_new_then_run(tmp_path, kind, CASES[kind](tmp_path / "rec"))
+    text, made_output, records = recipe_new_then_run(tmp_path, kind, CASES[kind](tmp_path / "rec"))
     for record in records:
         methods = record["metrics"]["localisation"]["methods"]
         recall = {name: m["recall@1"] for name, m in methods.items()}
