@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import process
 from pathlib import Path
 
 import pytest
@@ -20,6 +21,7 @@ from test_runner import write_recipe
 
 from sdmtool.cli import main
 from sdmtool.dataset import load_dataset
+from sdmtool.runs.runner import local_executor
 
 DRIVER = Path(__file__).parent / "pause_driver.py"
 RECORDINGS = Path(__file__).parent.parent / "datasets" / "recordings" / "manipulation"
@@ -160,3 +162,12 @@ def test_a_signal_during_a_held_section_lands_when_it_ends(sigint_raises):
         steps.append("never: the interrupt comes first")
     assert steps == ["the clean-up finished"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is back
+
+
+def test_a_stopped_pool_leaves_no_thread_for_the_exit_hook_to_wake():
+    # Left running after the stop, the pool's manager thread closes its wake-up pipe while
+    # Python's exit hook writes to it: now and then the stopped run printed an OSError traceback.
+    with pytest.raises(KeyboardInterrupt), local_executor(2) as pool:
+        pool.submit(time.sleep, 60)
+        raise KeyboardInterrupt
+    assert [t.name for t in process._threads_wakeups if t.is_alive()] == []

@@ -207,7 +207,10 @@ def local_executor(jobs: int) -> Iterator[cf.Executor]:
         for process in list(getattr(pool, "_processes", {}).values()):  # no public way before Python 3.14
             with contextlib.suppress(Exception):
                 process.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
+        # Wait for the pool's manager thread, which ends as soon as it sees its workers gone: left
+        # running (wait=False), it closes its wake-up pipe while the interpreter's exit hook writes
+        # to it, and the exit prints an OSError traceback (CPython issue 83279's race).
+        pool.shutdown(wait=True, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
 
