@@ -70,6 +70,20 @@ def test_sdm_ranking_puts_the_read_first_then_nearest_places_once() -> None:
     assert sdm_ranking(distances, np.array([0, -1, -1, 2]), first=np.array([0, 0]), n=3).tolist() == [[0, 2, -1], [0, 2, -1]]
 
 
+def test_sdm_ranking_breaks_ties_by_lower_index_as_a_full_stable_sort_does() -> None:
+    # Distances of 0, 1 or 2 over 3,000 locations (ten copies of 300 places): most ranks are ties,
+    # and a partition on the values alone picks among them by numpy's SIMD path, which differs
+    # between CPUs (recall@10 moved in the third decimal from an AVX-512 CPU to an AVX2 one).
+    places = np.arange(3000) % 300
+    distances = np.random.default_rng(0).integers(0, 3, size=(40, 3000))
+    ranked = sdm_ranking(distances, places, first=np.full(40, -1), n=10)
+    for row, got in zip(distances, ranked, strict=True):
+        expected = list(dict.fromkeys(places[np.argsort(row, kind="stable")].tolist()))[:9]
+        assert got.tolist() == [-1, *expected]
+    # Never-written locations sort after every written one, also among integer distances.
+    assert sdm_ranking(np.array([[0, 0, 5]]), np.array([-1, 1, 2]), first=np.array([2]), n=3).tolist() == [[2, 1, -1]]
+
+
 @pytest.fixture()
 def route(tmp_path: Path) -> Path:
     return saved(with_poses(navigation_dataset(frames=14, seed=3)), tmp_path / "route")

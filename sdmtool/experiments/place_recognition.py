@@ -38,6 +38,7 @@ from sdmtool.experiments.localisation import (
 )
 from sdmtool.experiments.sequence_read import (
     DEFAULT_K_PER_COPY,
+    nearest_first,
     nearest_weighted,
     place_votes,
     sequence_top,
@@ -145,25 +146,26 @@ def sdm_ranking(distances: np.ndarray, places: np.ndarray, first: np.ndarray, n:
 
 def _sdm_ranking_block(distances: np.ndarray, places: np.ndarray, first: np.ndarray, n: int) -> np.ndarray:
     written = places >= 0
-    d = np.where(written[None, :], distances.astype(np.float64), np.inf)
-    m, n_loc = d.shape
+    m, n_loc = distances.shape
     if m == 0 or n_loc == 0:
         out = np.full((m, n), -1, dtype=np.int64)
         out[:, 0] = first
         return out
+    # Locations holding no place sort after every written one (ties by lower index throughout).
+    if np.issubdtype(distances.dtype, np.integer):
+        d = np.where(written[None, :], distances, int(distances.max(initial=0)) + 1)
+    else:
+        d = np.where(written[None, :], distances.astype(np.float64), np.inf)
     # Only the nearest few locations can name the first n places (copies share a place): sort
     # those, and the whole row only where they name too few.
-    k = min(n_loc, 8 * n)
-    near = np.argpartition(d, k - 1, axis=1)[:, :k] if k < n_loc else np.tile(np.arange(n_loc), (m, 1))
-    order = np.take_along_axis(near, np.argsort(np.take_along_axis(d, near, axis=1), axis=1, kind="stable"), axis=1)
+    order = nearest_first(d, 8 * n)
     order_places = places[order]
     distinct = np.sort(order_places, axis=1)
     short = 1 + np.count_nonzero(distinct[:, 1:] != distinct[:, :-1], axis=1) < n
-    ranked = _new_places(order_places, np.isfinite(np.take_along_axis(d, order, axis=1)), first, n)
+    ranked = _new_places(order_places, written[order], first, n)
     if short.any():  # rare: the whole row, sorted
         full = np.argsort(d[short], axis=1, kind="stable")
-        ranked[short] = _new_places(places[full], np.isfinite(np.take_along_axis(d[short], full, axis=1)),
-                                    first[short], n)
+        ranked[short] = _new_places(places[full], written[full], first[short], n)
     return ranked
 
 

@@ -225,6 +225,21 @@ def place_votes(codes: tuple[np.ndarray, np.ndarray, np.ndarray], rows: np.ndarr
     return votes.reshape(n_cues, n_places)
 
 
+def nearest_first(d: np.ndarray, take: int) -> np.ndarray:
+    """The columns of the `take` smallest entries of each row of ``d``, smallest first, ties by
+    lower index: what a stable sort gives, on every CPU (numpy's partition picks among equal
+    values by its SIMD path, so a partition on the values alone differs between CPUs)."""
+    m, n = d.shape
+    take = min(take, n)
+    if np.issubdtype(d.dtype, np.integer) and n * (int(d.max(initial=0)) + 1) < 2 ** 62:
+        # Distinct keys distance * n + index: a partition then gives the same set as a stable
+        # sort at O(n) per row.
+        key = d.astype(np.int64) * n + np.arange(n, dtype=np.int64)
+        part = np.argpartition(key, take - 1, axis=1)[:, :take] if take < n else np.tile(np.arange(n), (m, 1))
+        return np.take_along_axis(part, np.argsort(np.take_along_axis(key, part, axis=1), axis=1), axis=1)
+    return np.argsort(d, axis=1, kind="stable")[:, :take]
+
+
 def nearest_weighted(d: np.ndarray, k: int, weighted: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(row, location, weight) of the k nearest locations per row of ``d``; ties by lower index."""
     m, n = d.shape
@@ -232,14 +247,7 @@ def nearest_weighted(d: np.ndarray, k: int, weighted: bool) -> tuple[np.ndarray,
     if take == 0:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, np.zeros(0, dtype=np.float64)
-    if np.issubdtype(d.dtype, np.integer) and n * (int(d.max(initial=0)) + 1) < 2 ** 62:
-        # Distinct keys distance * n + index: a partition then gives the same set as a stable
-        # sort (ties by lower index) at O(n) per row.
-        key = d.astype(np.int64) * n + np.arange(n, dtype=np.int64)
-        part = np.argpartition(key, take - 1, axis=1)[:, :take] if take < n else np.tile(np.arange(n), (m, 1))
-        order = np.take_along_axis(part, np.argsort(np.take_along_axis(key, part, axis=1), axis=1), axis=1)
-    else:
-        order = np.argsort(d, axis=1, kind="stable")[:, :take]
+    order = nearest_first(d, take)
     dist = np.take_along_axis(d, order, axis=1).astype(np.float64)
     kept = min(k, n)
     if weighted:
