@@ -20,10 +20,11 @@ from fixtures_datasets import manipulation_dataset, navigation_dataset, saved  #
 # two workers on two shared cores), run first: `make test` hands whole modules to its workers in
 # collection order, and alphabetically the longest came last, so one worker finished them while the
 # other sat idle. test_sim_recordings.py leads: its fixture runs two regenerating subprocesses, so it
-# keeps both cores busy while the other worker starts on the next. Order only, no result depends on
-# it; a module not listed keeps its place after these.
+# keeps both cores busy while the other worker starts on the next; the 3,000-view route's one test
+# (about 100 s) comes next, so the other worker spends that time on the rest. Order only, no result
+# depends on it; a module not listed keeps its place after these.
 LONGEST_FIRST = (
-    "test_sim_recordings.py", "test_readme.py", "test_sharded_memory.py", "test_memory.py",
+    "test_sim_recordings.py", "test_recipe_new_long_route.py", "test_readme.py", "test_sharded_memory.py", "test_memory.py",
     "test_shard_guard.py", "test_panda_end_to_end.py", "test_report_folder.py", "test_benchmarks.py",
     "test_interrupts.py", "test_cluster.py", "test_autonomous.py", "test_claims_manipulation_spread.py",
     "test_runlock.py", "test_drive.py", "test_runner.py", "test_recipe_new_conditions.py",
