@@ -534,8 +534,7 @@ def run(results: dict) -> None:
           + ", ".join(f"{v / 1e9:.1f} ({k})" for k, v in again.items())
           + f"; the targets' ceiling is each loop's best of the two, {best_ceiling / 1e9:.1f}; batched "
             "scans' shares of it, lowest to highest over paths and sizes: "
-          + f"{100 * min(v for f in figures['sizes'].values() for k, v in f.items() if k.startswith('ceiling_share_scan_batch_')):.0f} to "
-          + f"{100 * max(v for f in figures['sizes'].values() for k, v in f.items() if k.startswith('ceiling_share_scan_batch_')):.0f} %")
+          + f"{100 * min(ceiling_shares(figures['sizes'])):.0f} to {100 * max(ceiling_shares(figures['sizes'])):.0f} %")
     figures["l1"] = bench_l1()
     l1 = figures["l1"]
     print(f"L1 scan uint8 x {L1_WIDTH}, N = 10,000 (ms per query): numpy "
@@ -550,6 +549,11 @@ def run(results: dict) -> None:
     figures["seconds"] = time.perf_counter() - started
     print(f"bench_memory took {figures['seconds']:.0f} s")
     results["memory"] = figures
+
+
+def ceiling_shares(sizes: dict) -> list[float]:
+    """Every path's batched-scan share of the ceiling, over every size."""
+    return [v for f in sizes.values() for k, v in f.items() if k.startswith("ceiling_share_scan_batch_")]
 
 
 def targets(figures: dict, path: str = "auto") -> dict:
@@ -569,8 +573,7 @@ def targets(figures: dict, path: str = "auto") -> dict:
                                              ours(f, "scan_single")))
     batch_vs_faiss = worst(lambda f: _ratio(f["faiss_knn_batch_tuned"], ours(f, "read_batch")))
     ceiling_share = worst(lambda f: f[f"ceiling_share_scan_batch_{path}"])
-    ceiling_top = max(v for f in sizes.values() for k, v in f.items()  # every path's, not only auto's
-                      if k.startswith("ceiling_share_scan_batch_"))
+    ceiling_top = max(ceiling_shares(sizes))  # every path's, not only auto's
     vpopcnt = "avx512vpopcntdq" in kernels.FEATURES
     rate_goal = 300 if vpopcnt else 100
     out = {

@@ -97,4 +97,3 @@ def test_the_speed_range_covers_every_test_runs_measured_speed():
     assert sequence_velocity_range([1.36, 0.55]) == (0.4, 1.6)  # outward to 0.1 on both sides
     assert sequence_velocity_range([0.05]) == (0.1, 1.2) and sequence_velocity_range([1.06]) == (0.8, 1.3)
     assert sequence_velocity_range([1.0002]) == (0.8, 1.2)  # jitter in the poses is no other speed
-
