@@ -36,6 +36,23 @@ def test_sad_matches_numpy_across_blocks():
     np.testing.assert_array_equal(sad_matrix(q, r), want)
 
 
+def test_float_sad_matches_numpy_across_blocks_and_leftover_frames():
+    # 41 reference frames: a block of 32, then 8 in fours and one on its own.
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(37, 5, 7)).astype(np.float32)
+    r = rng.normal(size=(41, 5, 7)).astype(np.float32)
+    want = np.abs(q.reshape(37, 1, -1).astype(np.float64) - r.reshape(1, 41, -1).astype(np.float64)).sum(axis=2)
+    np.testing.assert_allclose(sad_matrix(q, r), want.astype(np.float32), rtol=1e-6)
+
+
+def test_uint8_sad_past_int32_sums():
+    # More pixels than an int32 sum of 255s holds: the kernel sums chunks and the result is int64.
+    n = (1 << 23) + 100_000
+    d = sad_matrix(np.full((1, 1, n), 255, np.uint8), np.zeros((2, 1, n), np.uint8))
+    assert d.dtype == np.int64
+    assert d.tolist() == [[255 * n, 255 * n]]
+
+
 def test_patch_normalise_by_hand():
     frame = np.array([[0, 2, 7, 7], [4, 6, 7, 7]], dtype=np.uint8)
     z = patch_normalise(frame[None], patch=2)[0]

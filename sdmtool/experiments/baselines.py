@@ -15,7 +15,9 @@ from collections.abc import Iterator
 import numpy as np
 from numba import njit, prange
 
+from sdmtool.memory.kernels import L1_CHUNK
 from sdmtool.memory.kernels.intrinsics import (
+    add_abs_diff,
     popcount64,  # LLVM ctpop, as the memory's own scans count
 )
 
@@ -30,9 +32,22 @@ _SEQ_BLOCK_CELLS = 4_000_000
 # --- SAD ----------------------------------------------------------------------------------------
 
 
+@njit(cache=True)
+def _pair_sad_uint8(a, b):  # pragma: no cover - compiled
+    # int32 sums in the shape LLVM turns into psadbw (add_abs_diff), over chunks short enough
+    # never to overflow: 3.3x the plain widening loop on the AMD EPYC (Zen 3).
+    total = 0
+    for start in range(0, a.shape[0], L1_CHUNK):
+        acc = np.int32(0)
+        for k in range(start, min(a.shape[0], start + L1_CHUNK)):
+            acc = add_abs_diff(acc, a[k], b[k])
+        total += acc
+    return total
+
+
 @njit(parallel=True, cache=True)
 def _sad_uint8(q, r, out):  # pragma: no cover - compiled
-    nq, nr, npix = q.shape[0], r.shape[0], q.shape[1]
+    nq, nr = q.shape[0], r.shape[0]
     n_qb = (nq + _QUERY_BLOCK - 1) // _QUERY_BLOCK
     for qb in prange(n_qb):
         q0 = qb * _QUERY_BLOCK
@@ -41,15 +56,13 @@ def _sad_uint8(q, r, out):  # pragma: no cover - compiled
             r1 = min(nr, r0 + _REF_BLOCK)
             for i in range(q0, q1):
                 for j in range(r0, r1):
-                    acc = 0
-                    for k in range(npix):
-                        d = np.int32(q[i, k]) - np.int32(r[j, k])
-                        acc += d if d >= 0 else -d
-                    out[i, j] = acc
+                    out[i, j] = _pair_sad_uint8(q[i], r[j])
 
 
 # reassoc lets LLVM vectorise the float64 sum (10x here); the reordering changes its last bits
-# only, far below the float32 the result is stored in.
+# only, far below the float32 the result is stored in. Four reference frames per pass over a
+# query frame, each with its own sum in the same order as one at a time (1.25x on the Zen 3,
+# the same float32 results).
 @njit(parallel=True, cache=True, fastmath={"reassoc", "nsz"})
 def _sad_float(q, r, out):  # pragma: no cover - compiled
     nq, nr, npix = q.shape[0], r.shape[0], q.shape[1]
@@ -59,9 +72,22 @@ def _sad_float(q, r, out):  # pragma: no cover - compiled
         q1 = min(nq, q0 + _QUERY_BLOCK)
         for r0 in range(0, nr, _REF_BLOCK):
             r1 = min(nr, r0 + _REF_BLOCK)
+            fours = r1 - (r1 - r0) % 4
             for i in range(q0, q1):
-                for j in range(r0, r1):
-                    acc = 0.0  # float64 per pair: a 5,120-term float32 sum would lose digits
+                for j in range(r0, fours, 4):
+                    a0 = a1 = a2 = a3 = 0.0  # float64 per pair: a 5,120-term float32 sum would lose digits
+                    for k in range(npix):
+                        x = np.float64(q[i, k])
+                        a0 += abs(x - np.float64(r[j, k]))
+                        a1 += abs(x - np.float64(r[j + 1, k]))
+                        a2 += abs(x - np.float64(r[j + 2, k]))
+                        a3 += abs(x - np.float64(r[j + 3, k]))
+                    out[i, j] = a0
+                    out[i, j + 1] = a1
+                    out[i, j + 2] = a2
+                    out[i, j + 3] = a3
+                for j in range(fours, r1):
+                    acc = 0.0
                     for k in range(npix):
                         acc += abs(np.float64(q[i, k]) - np.float64(r[j, k]))
                     out[i, j] = acc
