@@ -44,6 +44,7 @@ from sdmtool.experiments.sequence_read import (
     sequence_top,
     sequence_velocities,
 )
+from sdmtool.experiments.shared_answers import computed_once
 from sdmtool.recipe.model import Case, TruthSpec
 
 TOP_N = 10  # recall@1, @5 and @10
@@ -293,8 +294,9 @@ def route_baselines(methods: list[str] | tuple[str, ...], learnt: Sequence, test
                     velocities: tuple[float, float] = (0.8, 1.2)) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """:func:`baseline_answers` of every method in `methods`, computed once per process for each
     (method, learnt frames, test frames) and, for code-nn, the codes it compares: the key is their
-    content, so another dataset, run or layout never reuses an answer. The patch-normalised SAD
-    matrix is computed once for patch-sad and every SeqSLAM."""
+    content, so another dataset, run or layout never reuses an answer; and once per run where the
+    runner shares answers between its workers (shared_answers). The patch-normalised SAD matrix is
+    computed once for patch-sad and every SeqSLAM."""
     n = min(TOP_N, len(learnt))
     # One hash of the runs' frames per call, shared by its methods.
     images = _content_key(learnt.fields["image"], test.fields["image"]) if methods else ""
@@ -315,10 +317,15 @@ def route_baselines(methods: list[str] | tuple[str, ...], learnt: Sequence, test
             ranked, best = _BASELINE_CACHE[key]
             out[method] = (ranked.copy(), best.copy())
             continue
-        if method not in ("sad", "code-nn") and patched is None:
-            patched = patched_sad(learnt, test)
-        answer = baseline_answers(method, learnt, test, learnt_codes, test_codes, numbers, patched=patched,
-                                  velocities=velocities)
+
+        def compute(method: str = method) -> tuple[np.ndarray, np.ndarray]:
+            nonlocal patched
+            if method not in ("sad", "code-nn") and patched is None:
+                patched = patched_sad(learnt, test)
+            return baseline_answers(method, learnt, test, learnt_codes, test_codes, numbers, patched=patched,
+                                    velocities=velocities)
+
+        answer = computed_once(key, compute)  # or read, where another worker of the run has it
         _BASELINE_CACHE[key] = (answer[0].copy(), answer[1].copy())
         while len(_BASELINE_CACHE) > BASELINE_CACHE_ENTRIES:
             _BASELINE_CACHE.popitem(last=False)

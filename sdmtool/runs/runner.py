@@ -35,7 +35,7 @@ from sdmtool.atomic import signals_held
 from sdmtool.dataset import Dataset, load_dataset
 from sdmtool.dataset.store import MANIFEST
 from sdmtool.errors import RecipeError, ResultsError, SdmtoolError
-from sdmtool.experiments import progress
+from sdmtool.experiments import progress, shared_answers
 from sdmtool.recipe.check import check_runs
 from sdmtool.recipe.model import Case, Recipe
 from sdmtool.results.files import (
@@ -162,10 +162,12 @@ def _execute(payload: dict[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndar
     sink = payload.get("progress_file")  # where learning and reading say how far they are
     if sink is not None:
         progress.report_to(sink)
+    shared_answers.share_in(payload.get("shared_folder"))  # the baselines the run's workers share
     try:
         with shards_released():  # a sharded memory's shards on the cluster free their arrays at the end
             metrics, arrays = run_protocol(case, dataset)
     finally:
+        shared_answers.share_in(None)
         if sink is not None:
             progress.report_to(None)
     metrics["seconds"] = time.perf_counter() - started
@@ -312,10 +314,14 @@ class _Sweep:
         self.told: set[tuple[int | None, str]] = set()
         self.progress = progress
         self.bar = tqdm(total=len(todo), desc="cases", unit="case", disable=None if progress else True, leave=False)
-        # Where the running cases say how far they are (experiments/progress.py), set up by drive.
+        # Where the running cases say how far they are (experiments/progress.py), and where the
+        # workers share their baseline answers (experiments/shared_answers.py), set up by drive.
         self.progress_dir: Path | None = None
+        self.shared_dir: Path | None = None
 
     def drive(self, executor: cf.Executor) -> None:
+        if not isinstance(executor, _InlineExecutor):  # one process has its own cache already
+            self.shared_dir = Path(tempfile.mkdtemp(prefix="sdmtool-shared-"))
         if not self.bar.disable:
             if isinstance(executor, _InlineExecutor):
                 # A case run here blocks the loop below: its progress goes straight to the bar.
@@ -377,7 +383,9 @@ class _Sweep:
             if self._done_elsewhere(p):  # finished by another run just before we claimed it
                 self.claims.pop(p.case.name).release()
                 continue
-            self.futures[executor.submit(execute_case, {**p.payload(), "progress_file": self._progress_file(p)})] = p
+            shared = None if self.shared_dir is None else str(self.shared_dir)
+            payload = {**p.payload(), "progress_file": self._progress_file(p), "shared_folder": shared}
+            self.futures[executor.submit(execute_case, payload)] = p
         self.queue.extend(held)
 
     def _done_elsewhere(self, p: PlannedCase) -> bool:
@@ -404,8 +412,9 @@ class _Sweep:
             claim.release()
         self.claims.clear()
         self.bar.close()
-        if self.progress_dir is not None:
-            shutil.rmtree(self.progress_dir, ignore_errors=True)
+        for folder in (self.progress_dir, self.shared_dir):
+            if folder is not None:
+                shutil.rmtree(folder, ignore_errors=True)
         progress.report_to(None)
 
 
