@@ -33,15 +33,23 @@ _SEQ_BLOCK_CELLS = 4_000_000
 
 
 @njit(cache=True)
+def _chunk_sad_uint8(a, b):  # pragma: no cover - compiled
+    # An int32 sum in the shape LLVM turns into psadbw (add_abs_diff): 3.3x the plain widening
+    # loop on the AMD EPYC (Zen 3). A plain loop over two slices: a chunk loop around it in the
+    # same function kept LLVM from vectorising it (20x slower).
+    acc = np.int32(0)
+    for k in range(a.shape[0]):
+        acc = add_abs_diff(acc, a[k], b[k])
+    return acc
+
+
+@njit(cache=True)
 def _pair_sad_uint8(a, b):  # pragma: no cover - compiled
-    # int32 sums in the shape LLVM turns into psadbw (add_abs_diff), over chunks short enough
-    # never to overflow: 3.3x the plain widening loop on the AMD EPYC (Zen 3).
+    # Chunks short enough that their int32 sums never overflow.
     total = 0
     for start in range(0, a.shape[0], L1_CHUNK):
-        acc = np.int32(0)
-        for k in range(start, min(a.shape[0], start + L1_CHUNK)):
-            acc = add_abs_diff(acc, a[k], b[k])
-        total += acc
+        stop = min(a.shape[0], start + L1_CHUNK)
+        total += _chunk_sad_uint8(a[start:stop], b[start:stop])
     return total
 
 
