@@ -12,7 +12,9 @@ scores it:
   (`place_recognition._nearest_parts`, `_sequence_votes`, `_sequence_read`, as the replay runs
   them; k = 10 and 30);
 - **SeqSLAM**: the patch-normalised SAD matrix (test frames x learnt frames), then its causal
-  search over ds = 10 and 30 frames (`seqslam_ranked`).
+  search over ds = 10 and 30 frames (`seqslam_ranked`);
+- **the SAD baseline's matrix** on the grey uint8 frames themselves (`sad_matrix`), the other
+  N x N cost a replay with baselines pays.
 
 Each figure is the median of `ROUNDS` timings of the whole route, divided by its test frames; the
 ratios compare like with like in one run. Both sequence methods are O(frames x places x velocities
@@ -74,7 +76,8 @@ def measure(n: int) -> dict:
     patched = sad_matrix(patch_normalise(test), patch_normalise(learnt))
     figures = {"frames": n, "memory_scan_ms": 1e3 * scan / n,
                "patch_sad_matrix_ms": 1e3 * _median_seconds(
-                   lambda: sad_matrix(patch_normalise(test), patch_normalise(learnt))) / n}
+                   lambda: sad_matrix(patch_normalise(test), patch_normalise(learnt))) / n,
+               "sad_matrix_ms": 1e3 * _median_seconds(lambda: sad_matrix(test, learnt)) / n}
     for k in (10, 30):
         figures[f"sequence_{k}_ms"] = 1e3 * _median_seconds(
             lambda k=k: _sequence_read(_sequence_votes([_nearest_parts(distances, places, 1, 0)], places, n, n), k, n,
@@ -86,14 +89,14 @@ def measure(n: int) -> dict:
 
 def table(rows: list[dict]) -> str:
     head = ("| frames | memory scan | sequence read 10 (its own step) | sequence read 30 | patch-SAD matrix | "
-            "SeqSLAM 10 (search) | SeqSLAM 30 | memory total 10 / SeqSLAM total 10 |")
-    lines = [head, "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+            "SeqSLAM 10 (search) | SeqSLAM 30 | memory total 10 / SeqSLAM total 10 | SAD matrix (uint8) |")
+    lines = [head, "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in rows:
         ours = r["memory_scan_ms"] + r["sequence_10_ms"]
         theirs = r["patch_sad_matrix_ms"] + r["seqslam_10_ms"]
         lines.append(f"| {r['frames']:,} | {r['memory_scan_ms']:.3f} | {r['sequence_10_ms']:.3f} | "
                      f"{r['sequence_30_ms']:.3f} | {r['patch_sad_matrix_ms']:.3f} | {r['seqslam_10_ms']:.3f} | "
-                     f"{r['seqslam_30_ms']:.3f} | {ours / theirs:.2f} |")
+                     f"{r['seqslam_30_ms']:.3f} | {ours / theirs:.2f} | {r['sad_matrix_ms']:.3f} |")
     return "\n".join(lines)
 
 

@@ -141,12 +141,14 @@ def test_scale_benchmark_at_a_toy_size_reports_every_stage(tmp_path):
 
 def test_sequence_benchmark_times_each_step_per_frame_on_a_toy_route():
     # The memory's scan, its sequence read's own step, the patch-SAD matrix and SeqSLAM's search,
-    # in milliseconds per test frame, on 60 frames; the table's last column is the totals' ratio.
+    # and the SAD baseline's matrix, in milliseconds per test frame, on 60 frames; the table's
+    # last two columns are the totals' ratio and the SAD matrix.
     from benchmarks import bench_sequence
 
     figures = bench_sequence.measure(60)
-    keys = ("memory_scan_ms", "patch_sad_matrix_ms", "sequence_10_ms", "sequence_30_ms", "seqslam_10_ms", "seqslam_30_ms")
+    keys = ("memory_scan_ms", "patch_sad_matrix_ms", "sequence_10_ms", "sequence_30_ms", "seqslam_10_ms", "seqslam_30_ms",
+            "sad_matrix_ms")
     assert figures["frames"] == 60 and all(figures[k] > 0 for k in keys)
     row = bench_sequence.table([figures]).splitlines()[-1]
     ratio = (figures["memory_scan_ms"] + figures["sequence_10_ms"]) / (figures["patch_sad_matrix_ms"] + figures["seqslam_10_ms"])
-    assert row.startswith("| 60 |") and row.endswith(f"| {ratio:.2f} |")
+    assert row.startswith("| 60 |") and row.endswith(f"| {ratio:.2f} | {figures['sad_matrix_ms']:.3f} |")
