@@ -111,6 +111,29 @@ def test_l1_scans_equal_numpy(width, n, seed):
             np.testing.assert_allclose(out, expected, rtol=1e-12)
 
 
+def test_batched_l1_scans_equal_numpy_on_every_path():
+    # 101 rows: three whole tiles of 32 and a short one; 7 queries.
+    rng = np.random.default_rng(5)
+    a = rng.integers(0, 256, (101, 37)).astype(np.uint8)
+    q = rng.integers(0, 256, (7, 37)).astype(np.uint8)
+    expected = np.abs(q[:, None].astype(np.int64) - a[None].astype(np.int64)).sum(axis=2)
+    for path, k in kernels.KERNELS.items():
+        for scan in (k.l1_scan_many_uint8, k.l1_scan_many_uint8_parallel):
+            out = np.full((7, 101), -1, np.int64)
+            scan(a, q, out)
+            np.testing.assert_array_equal(out, expected, err_msg=path)
+
+
+def test_uint8_memory_scans_a_batch_as_it_scans_each_cue():
+    rng = np.random.default_rng(6)
+    mem = SDM(storage="numbers", number_dtype="uint8", item_width=40, radius=40 * 60, n_locations=70, seed=2)
+    cues = rng.integers(0, 256, (9, 40)).astype(np.uint8)
+    batch = mem.distances_many(cues)
+    np.testing.assert_array_equal(batch, np.stack([mem.distances(c) for c in cues]))
+    stored = mem.packed_addresses_.astype(np.int64)
+    np.testing.assert_array_equal(batch, np.abs(cues[:, None].astype(np.int64) - stored[None]).sum(axis=2))
+
+
 def test_counter_sums_survive_the_int16_flush():
     rng = np.random.default_rng(1)
     counters = rng.choice(np.array([-127, 127, 5], np.int8), size=(700, 33))

@@ -35,7 +35,7 @@ from sdmtool.errors import UsageError
 PATHS = ("scalar", "vector", "avx2")
 PATH_VARIABLE = "SDMTOOL_KERNELS"
 CACHE_VARIABLE = "SDMTOOL_CACHE_DIR"
-CACHE_FORMAT = 1  # bump when the families, candidates or workloads change
+CACHE_FORMAT = 2  # bump when the families, candidates or workloads change
 # Each family: the kernel names one choice binds together.
 FAMILIES: dict[str, tuple[str, ...]] = {
     "single scan": ("hamming_scan", "hamming_scan_parallel"),
@@ -43,7 +43,8 @@ FAMILIES: dict[str, tuple[str, ...]] = {
     "read-out": ("sum_packed_bit_rows", "sum_counter_rows", "bits_read_outs",
                  "bits_read_outs_parallel", "counters_read_outs", "counters_read_outs_parallel"),
     "counter write": ("write_counters",),
-    "L1 scan": ("l1_scan_uint8", "l1_scan_uint8_parallel"),
+    "L1 scan": ("l1_scan_uint8", "l1_scan_uint8_parallel", "l1_scan_many_uint8",
+                "l1_scan_many_uint8_parallel"),
 }
 # CPU features the benchmark prints: the ones the paths' code depends on.
 RELEVANT_FEATURES = ("popcnt", "avx2", "avx512f", "avx512bw", "avx512vl", "avx512vnni",

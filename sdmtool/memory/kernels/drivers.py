@@ -26,6 +26,8 @@ class Kernels(NamedTuple):
     hamming_scan_many_parallel: object
     l1_scan_uint8: object
     l1_scan_uint8_parallel: object
+    l1_scan_many_uint8: object
+    l1_scan_many_uint8_parallel: object
     sum_counter_rows: object
     write_counters: object
     sum_packed_bit_rows: object
@@ -104,7 +106,9 @@ def make_batched_scan(path: str, hamming_tile, tile_rows: int) -> tuple:
 
 
 def make_l1_scan(path: str, row_l1_uint8) -> tuple:
-    """out[i] = sum |addresses[i] - query| over uint8 rows, one thread and all threads."""
+    """out[i] = sum |addresses[i] - query| over uint8 rows, one thread and all threads; and the
+    batched scans out[j, i] for queries[j], tile by tile (each tile of rows read from memory
+    once per batch, as the Hamming scans do: a single scan streams the whole memory per query)."""
     @kernel(f"{path}_l1_scan_uint8")
     def l1_scan_uint8(addresses, query, out):
         for i in range(addresses.shape[0]):
@@ -115,7 +119,15 @@ def make_l1_scan(path: str, row_l1_uint8) -> tuple:
         for i in prange(addresses.shape[0]):
             out[i] = row_l1_uint8(addresses[i], query)
 
-    return l1_scan_uint8, l1_scan_uint8_parallel
+    @kernel(f"{path}_l1_tile")
+    def l1_tile(addresses, queries, out, start, stop):
+        # Queries outermost: the tile's rows stay in L2 while each query passes them.
+        for j in range(queries.shape[0]):
+            for i in range(start, stop):
+                out[j, i] = row_l1_uint8(addresses[i], queries[j])
+
+    return (l1_scan_uint8, l1_scan_uint8_parallel,
+            *_tiled(path, "l1_scan_many_uint8", l1_tile, TILE_ROWS))
 
 
 def make_counter_write(path: str, saturating_step):
