@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -34,13 +34,6 @@ def share_in(folder: str | Path | None) -> None:
     _folder = None if folder is None else Path(folder)
 
 
-@contextlib.contextmanager
-def _locked(path: Path) -> Iterator[None]:
-    with path.open("a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)  # released when the file closes, or when the process dies
-        yield
-
-
 def _read(path: Path) -> Answer | None:
     try:
         with np.load(path) as z:
@@ -53,15 +46,20 @@ def computed_once(key: str, compute: Callable[[], Answer]) -> Answer:
     """`compute()`, or the answer another process of this run already computed for `key` (a
     content hash: the same key, the same numbers)."""
     folder = _folder
-    if folder is None or not folder.is_dir():
+    try:  # no folder here (a cluster worker on another host), or the run removed it: compute
+        lock = (folder / f"{key}.lock").open("a") if folder is not None else None
+    except OSError:
+        lock = None
+    if lock is None:
         return compute()
     file = folder / f"{key}.npz"
-    with _locked(folder / f"{key}.lock"):
+    with lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or when the process dies
         if (found := _read(file)) is not None:
             return found
         ranked, best = compute()
-        with contextlib.suppress(OSError):  # a full disk costs the others a recomputation only
-            with atomic_open(file) as f:
+        if file.parent.is_dir():  # a full disk costs the others a recomputation only
+            with contextlib.suppress(OSError), atomic_open(file) as f:
                 np.savez(f, ranked=ranked, best=best)
         return ranked, best
 
