@@ -94,10 +94,7 @@ def sad_matrix(query: np.ndarray, ref: np.ndarray) -> np.ndarray:
         # shape, tiles of reference frames), a block of query frames at a time. 3.3x the plain
         # widening loop this file had (2,000 x 2,000 frames of 80x64 on the Zen 3).
         for s in range(0, len(q), _SAD_QUERY_FRAMES):
-            block = q[s: s + _SAD_QUERY_FRAMES]
-            threads = kernels.use_threads(r.size * len(block) // 8)
-            scan = kernels.l1_scan_many_uint8_parallel if threads else kernels.l1_scan_many_uint8
-            scan(r, block, out[s: s + _SAD_QUERY_FRAMES])
+            kernels.l1_scan_many(r, q[s: s + _SAD_QUERY_FRAMES], out[s: s + _SAD_QUERY_FRAMES])
         return out
     out = np.empty((len(q), len(r)), dtype=np.float32)
     _sad_float(q.astype(np.float32, copy=False), r.astype(np.float32, copy=False), out)

@@ -52,7 +52,8 @@ TOP_N = 10  # recall@1, @5 and @10
 _BLOCK_CELLS = 2_000_000
 # Baseline answers kept per process: the cases of a recipe differ in the memory, not in the frames
 # the baselines compare, so one route's answers are computed once per worker, not once per case
-# (and once per run where the runner shares them between its workers: shared_answers). Keyed by the content of their inputs; an entry is (frames, TOP_N) small, so a few dozen suffice.
+# (and once per run where the runner shares them between its workers: shared_answers). Keyed by
+# the content of their inputs; an entry is (frames, TOP_N) small, so a few dozen suffice.
 _BASELINE_CACHE: OrderedDict[str, tuple[np.ndarray, np.ndarray]] = OrderedDict()
 BASELINE_CACHE_ENTRIES = 64
 BASELINES = ("sad", "patch-sad", "seqslam-10", "seqslam-30", "code-nn")

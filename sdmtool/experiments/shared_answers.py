@@ -58,8 +58,9 @@ def computed_once(key: str, compute: Callable[[], Answer]) -> Answer:
         if (found := _read(file)) is not None:
             return found
         ranked, best = compute()
-        if file.parent.is_dir():  # a full disk costs the others a recomputation only
+        # A folder the run removed meanwhile gets nothing (atomic_open would make it again); a
+        # full disk costs the others a recomputation only.
+        if folder.is_dir():
             with contextlib.suppress(OSError), atomic_open(file) as f:
                 np.savez(f, ranked=ranked, best=best)
         return ranked, best
-

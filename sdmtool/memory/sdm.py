@@ -374,9 +374,7 @@ class SDM:
             dtype = np.float64 if self.number_dtype_ == np.float64 else np.int64
             out = np.empty((m, n), dtype=dtype)
             if self.number_dtype_ != np.float64 and m > 1:  # uint8: tiles of rows, every query
-                threads = kernels.use_threads(stored.size * m // 8)
-                scan = kernels.l1_scan_many_uint8_parallel if threads else kernels.l1_scan_many_uint8
-                scan(stored, queries, out)
+                kernels.l1_scan_many(stored, queries, out)
                 return out
             threads = kernels.use_threads(stored.size // 8)
             if self.number_dtype_ == np.float64:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import platform
+import sys
 import threading
 
 from sdmtool.memory.kernels import avx2, choice, scalar, vector
@@ -54,7 +55,7 @@ from sdmtool.memory.kernels.tuning import (
 __all__ = ["CACHE_VARIABLE", "FAMILIES", "INT16_FLUSH_ROWS", "KERNELS", "L1_CHUNK", "PATHS",
            "PATH_VARIABLE", "PREFETCH_WORDS", "RELEVANT_FEATURES", "TILE_ROWS",
            "VECTOR_TILE_ROWS", "Decision", "Kernels", "activate_many", "activate_many_parallel",
-           "decision", "has_vector_popcount", "l1_scan_float", "l1_scan_float_parallel",
+           "decision", "has_vector_popcount", "l1_scan_float", "l1_scan_float_parallel", "l1_scan_many",
            "popcount64", "select", "target_features", "threshold_sums", "use_threads"]
 
 KERNELS: dict[str, Kernels] = {"scalar": scalar.KERNELS, "vector": vector.KERNELS,
@@ -67,6 +68,14 @@ PARALLEL_MIN_WORK = 1 << 21
 def use_threads(work: int) -> bool:
     """True when a scan of ``work`` words is big enough to be worth a parallel region."""
     return work >= PARALLEL_MIN_WORK
+
+
+def l1_scan_many(addresses, queries, out) -> None:  # noqa: ANN001 - numpy arrays of the kernels
+    """out[j, i] = sum |addresses[i] - queries[j]| over uint8 rows: the batched L1 scan, on all
+    threads when the batch is big enough (the memory's arithmetic scans and the SAD baseline)."""
+    threads = use_threads(addresses.size * queries.shape[0] // 8)
+    name = "l1_scan_many_uint8_parallel" if threads else "l1_scan_many_uint8"
+    getattr(sys.modules[__name__], name)(addresses, queries, out)  # bound at first use (__getattr__)
 
 
 MACHINE = platform.machine()
